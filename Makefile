@@ -1,26 +1,50 @@
 # safestop: `make run` sets everything up and runs the main job; `make test` runs the suite.
+# Both install from the lock files in requirements/ (exact versions with hashes), so every machine
+# runs the versions the suite was last run with; pyproject.toml keeps the ranges for library users.
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
+PIP := $(PY) -m pip install -q --disable-pip-version-check
+# The lock's resolution: every platform, the oldest Python the package supports.
+LOCK := $(VENV)/bin/uv pip compile -q --universal --python-version 3.11 --generate-hashes \
+	pyproject.toml requirements/build.in
+TEST_EXTRAS := --extra test --extra sumo --extra gtfs --extra serve --extra rl --extra dev
 
-.PHONY: run test bench lint clean
+.PHONY: run test test-all bench lint lock clean
 
-$(VENV)/.base: pyproject.toml
+$(VENV)/.base: requirements/run.txt pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e .
+	$(PIP) --require-hashes -r requirements/run.txt
+	$(PIP) --no-deps --no-build-isolation -e .
 	touch $@
 
-$(VENV)/.test: $(VENV)/.base pyproject.toml
-	$(PY) -m pip install -q -e ".[test]"
+$(VENV)/.test: $(VENV)/.base requirements/test.txt
+	$(PIP) --require-hashes -r requirements/test.txt
 	touch $@
 
 run: $(VENV)/.base
 	$(VENV)/bin/safestop reproduce --scenario bellaire --runs 20 --horizons 4-9 --seed 0 --overwrite --out out/reproduce
 	@echo "Open out/reproduce/report.html (or read out/reproduce/report.md)"
 
+# The suite without the cases marked slow (under 10 minutes on a 2-core machine from a cold clone).
 test: $(VENV)/.test
 	$(PY) -m pytest -q
+
+# Every case, the slow scenario runs included.
+test-all: $(VENV)/.test
+	$(PY) -m pytest -q --run-slow
+
+# Refresh the lock to today's newest releases within pyproject.toml's ranges, then run the whole
+# suite in a new environment built from it; a refresh that breaks a test is put back.
+lock: $(VENV)/.test
+	cp requirements/run.txt requirements/run.txt.old && cp requirements/test.txt requirements/test.txt.old
+	$(LOCK) -o requirements/run.txt --upgrade
+	$(LOCK) $(TEST_EXTRAS) -o requirements/test.txt --upgrade
+	rm -rf .venv-lock
+	if $(MAKE) test-all VENV=.venv-lock; then rm requirements/*.old; \
+	else mv requirements/run.txt.old requirements/run.txt; mv requirements/test.txt.old requirements/test.txt; \
+	  echo "the refreshed lock fails the suite: kept the old one"; exit 1; fi
+	rm -rf .venv-lock
 
 bench: $(VENV)/.test
 	$(PY) benchmarks/bench_plant.py

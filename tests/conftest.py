@@ -177,3 +177,18 @@ def make_scenario() -> Callable[..., Scenario]:
         return Scenario.from_dict(deep_update(_bellaire(), changes), source="test")
 
     return build
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption("--run-slow", action="store_true", default=False,
+                     help="also run the cases marked slow (make test-all); make test leaves them out")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Leave the cases marked ``slow`` out of ``make test`` unless ``--run-slow`` (``make test-all``)."""
+    if config.getoption("--run-slow"):
+        return
+    slow = [item for item in items if item.get_closest_marker("slow") is not None]
+    if slow:
+        config.hook.pytest_deselected(items=slow)
+        items[:] = [item for item in items if item.get_closest_marker("slow") is None]
