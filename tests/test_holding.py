@@ -251,6 +251,125 @@ def test_buses_ready_together_leave_apart_on_a_run() -> None:
                 assert ready[pairs].groupby(["stop", "ready_s"])["hold_s"].nunique().min() > 1
 
 
+# --- the forward headway's corner cases (issue 23) ----------------------------------------------
+def quiet_corridor_model(policy: NoControlPolicy, stops: int = 4) -> PlantModel:
+    """A short corridor without link or boarding noise, as ``policy`` runs it (its virtual bus holds)."""
+    return PlantModel(scenario_for(corridor_scenario(stops=stops, hours=1.0, noise=False), policy))
+
+
+def corridor_bus(index: int, stop: int, arrival_s: int, mode: int = DWELL) -> BusState:
+    return bus_state(index, mode, stop=stop, position_m=1000.0 * stop - 5.0, arrival_s=arrival_s, traffic_mps=20.0)
+
+
+def corridor_state(t_s: int, model: PlantModel, placed: dict[int, BusState]) -> PlantState:
+    """Buses ``placed`` where given, the others of the corridor still in the garage."""
+    buses = [placed.get(h, garage(h)) for h in range(model.n_buses)]
+    return PlantState(t_s, buses, [0] * model.n_stops)
+
+
+def test_the_first_bus_at_a_stop_measures_from_the_virtual_bus() -> None:
+    """With a virtual-bus start, trip 0 measures its forward headway from the virtual bus, not from H."""
+    policy = ForwardHeadwayPolicy(gain=0.4, slack_s=30, measure_at="ready")
+    model = quiet_corridor_model(policy)
+    assert model.scenario.startup.virtual_hold_s == 30  # the policy's slack, set by adapt_scenario
+    policy.reset(model)
+    dep = model.timetable.departure_s[0]  # trip 0 runs on bus 0
+    # the virtual bus is ready at stop 2 one headway before trip 0's departure, having held 30 s at stop 1
+    virtual_ready = float(dep[2]) - 300 + 30
+    late = int(dep[2]) + 30 + 50  # trip 0 is ready there 50 s after its virtual schedule
+    policy.decide(corridor_state(late, model, {0: corridor_bus(0, 2, late - 40)}))
+    assert policy.holds == [(0, 2, late, pytest.approx(30 + 0.4 * (300 - (late - virtual_ready))))]
+    assert policy.holds[0][3] == pytest.approx(10.0)  # a late first bus is held less than the slack
+
+
+def test_the_first_bus_without_a_virtual_bus_takes_the_target(model: PlantModel) -> None:
+    """Without a virtual-bus start (bellaire-4bus starts from 0 s) the first bus takes h = H: D = slack."""
+    policy = ForwardHeadwayPolicy(gain=0.8, slack_s=12)
+    policy.reset(model)
+    policy.decide(state_at(200, [at_stop1(0, 195), garage(1), garage(2), garage(3)]))
+    assert policy.holds == [(0, 1, 200, 12.0)]
+
+
+def test_four_buses_ready_in_one_second_leave_spaced() -> None:
+    """Each of four buses ready together measures from the one before it, moved by that one's extra hold."""
+    policy = ForwardHeadwayPolicy(gain=0.8, slack_s=30, measure_at="ready")
+    model = quiet_corridor_model(policy)
+    policy.reset(model)
+    # bus 0 ready at stop 1 at 1000 s; buses 1-4 arrive together at 1590 s and are ready at 1600 s
+    policy.decide(corridor_state(1000, model, {0: corridor_bus(0, 1, 990)}))
+    placed = {h: corridor_bus(h, 1, 1590) for h in (1, 2, 3, 4)}
+    placed[0] = corridor_bus(0, 3, 0, mode=MOVE)
+    policy.decide(corridor_state(1600, model, placed))
+    holds = [d for _, _, _, d in policy.holds[1:]]
+    d1 = max(0.0, 30 + 0.8 * (300 - 600))  # 600 s behind bus 0: no hold
+    d2 = 30 + 0.8 * 300  # tied with bus 1: h = 0
+    d3 = 30 + 0.8 * (300 + (d2 - d1))  # bus 2's event moved by its hold above bus 1's
+    d4 = 30 + 0.8 * (300 + (d3 - d1))
+    assert holds == pytest.approx([d1, d2, d3, d4])
+    assert len(set(holds)) == 4 and holds == sorted(holds)  # four different release seconds
+
+
+@pytest.mark.parametrize("measure_at", ["arrival", "ready"])
+def test_two_tied_buses_split_as_before(model: PlantModel, measure_at: str) -> None:
+    """Of two buses tied, the second is held gain * H more than with a gap: the rule of issue 12 unchanged."""
+    policy = ForwardHeadwayPolicy(gain=0.5, slack_s=20, measure_at=measure_at)
+    policy.reset(model)
+    policy.decide(state_at(400, [garage(0), at_stop1(1, 395), at_stop1(2, 395), garage(3)]))
+    assert [d for *_, d in policy.holds] == pytest.approx([20.0, 20 + 0.5 * 146.25])
+
+
+def test_a_leader_that_left_the_corridor_still_counts() -> None:
+    """Bus 1's leader has parked after its trip: the forward headway still runs from its event at the stop."""
+    policy = ForwardHeadwayPolicy(gain=0.4, slack_s=30, measure_at="ready")
+    model = quiet_corridor_model(policy)
+    policy.reset(model)
+    policy.decide(corridor_state(500, model, {0: corridor_bus(0, 3, 480)}))
+    parked = bus_state(0, DWELL, stop=0, position_m=5000.0, arrival_s=700, ordinal=1)
+    assert model.schedule_of(parked) is None  # bus 0 has no trip left: off the route
+    policy.decide(corridor_state(760, model, {0: parked, 1: corridor_bus(1, 3, 740), 2: corridor_bus(2, 1, 700)}))
+    assert policy.holds[-1] == (1, 3, 760, pytest.approx(30 + 0.4 * (300 - 260)))
+
+
+def test_only_between_buses_skips_a_bus_without_a_leader_or_a_follower() -> None:
+    """The testbed's reading: hold only a bus whose trips before and after are on the route."""
+    policy = ForwardHeadwayPolicy(gain=0.4, slack_s=30, measure_at="ready", only_between_buses=True)
+    model = quiet_corridor_model(policy)
+    policy.reset(model)
+    # trip 0 (bus 0) has no bus ahead: not held
+    policy.decide(corridor_state(500, model, {0: corridor_bus(0, 3, 480), 1: corridor_bus(1, 2, 470)}))
+    assert policy.holds[-1] == (0, 3, 500, 0.0)
+    # bus 1 with bus 0 ahead and bus 2 behind, all on the route: held by the rule
+    placed = {0: corridor_bus(0, 4, 0, mode=MOVE), 1: corridor_bus(1, 3, 740), 2: corridor_bus(2, 1, 700)}
+    policy.decide(corridor_state(760, model, placed))
+    assert policy.holds[-1] == (1, 3, 760, pytest.approx(30 + 0.4 * (300 - 260)))
+    # bus 2 when bus 1's trip is over (parked) and bus 3 not yet out: not held
+    parked = bus_state(1, DWELL, stop=0, position_m=5000.0, arrival_s=900, ordinal=1)
+    policy.decide(corridor_state(1000, model, {1: parked, 2: corridor_bus(2, 3, 990)}))
+    assert policy.holds[-1] == (2, 3, 1000, 0.0)
+    assert policy.describe()["only_between_buses"] is True
+
+
+def test_the_virtual_bus_holds_as_the_policy_on_every_command() -> None:
+    """adapt_scenario (every command's way to a policy's scenario) gives the virtual bus the policy's hold."""
+    corridor = corridor_scenario(stops=6, hours=1.0, noise=False)
+    assert corridor.startup.virtual_hold_s == 0
+    assert scenario_for(corridor, NoControlPolicy()).startup.virtual_hold_s == 0
+    held = scenario_for(corridor, ForwardHeadwayPolicy(slack_s=25))
+    assert (held.startup.virtual_hold_s, held.startup.virtual_hold_stops) == (25, None)
+    some = scenario_for(corridor, TwoWayPolicy(slack_s=10, control_stops="2+4"))
+    assert (some.startup.virtual_hold_s, some.startup.virtual_hold_stops) == (10, [2, 4])
+    starts = PlantModel(some).arrivals_start_s
+    plain = PlantModel(corridor).arrivals_start_s
+    assert starts is not None and plain is not None
+    # the riders' start moves by 10 s after each of stops 2 and 4 only
+    assert [a - b for a, b in zip(starts, plain, strict=True)] == [0, 0, 0, 10, 10, 20, 20]
+    assert scenario_for(corridor, ScheduleHoldingPolicy(slack_s=15)).startup.virtual_hold_s == 15
+    # a scenario that sets its own virtual hold keeps it; a start from 0 s has no virtual bus to set
+    own = corridor_scenario(stops=6, hours=1.0, virtual_hold_s=7.0, noise=False)
+    assert scenario_for(own, ForwardHeadwayPolicy(slack_s=25)).startup.virtual_hold_s == 7
+    assert scenario_for(builtin_scenario("bellaire-4bus"), ForwardHeadwayPolicy()).startup.virtual_hold_s == 0
+
+
 def short_corridor(virtual_hold_s: float) -> Scenario:
     return corridor_scenario(stops=10, hours=3.0, virtual_hold_s=virtual_hold_s)
 

@@ -66,15 +66,16 @@ def test_before_the_virtual_bus_a_stop_expects_nobody() -> None:
 def test_the_virtual_bus_only_decides_from_when_the_draws_count() -> None:
     """Common random numbers: with the start, a seed's passengers are the same ones, less the early batches."""
     plain, started = builtin_scenario("bellaire-peak"), with_start("bellaire-peak", arrivals="after_virtual_bus")
-    start = PlantModel(started).arrivals_start_s
-    assert start is not None
     for name in ("no-control", "forward-headway"):
         policy = make_policy(name)
         a = simulate(policy, BuiltinPlant(scenario_for(plain, policy)), seed=7,
                      record_timing=False).tables["passengers"]
         policy = make_policy(name)
-        b = simulate(policy, BuiltinPlant(scenario_for(started, policy)), seed=7,
-                     record_timing=False).tables["passengers"]
+        # the policy's virtual bus holds as its buses do (forward-headway: its 20 s slack a stop)
+        adapted = scenario_for(started, policy)
+        start = PlantModel(adapted).arrivals_start_s
+        assert start is not None
+        b = simulate(policy, BuiltinPlant(adapted), seed=7, record_timing=False).tables["passengers"]
         late = a[a["arrival_s"].to_numpy() > np.asarray(start)[a["stop"].to_numpy()]]
         counts = late.groupby(["stop", "arrival_s"]).size()
         pd.testing.assert_series_equal(counts, b.groupby(["stop", "arrival_s"]).size())

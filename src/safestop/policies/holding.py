@@ -40,6 +40,7 @@ from typing import SupportsIndex
 from safestop.errors import ConfigError
 from safestop.model.plant import DWELL, GARAGE, MOVE, BusState, PlantModel, PlantState
 from safestop.model.scenario import Scenario
+from safestop.model.startup import virtual_bus_s
 from safestop.policies.base import OperatingMode, Policy
 
 __all__ = [
@@ -190,23 +191,65 @@ class HoldingPolicy(NoControlPolicy):
     stop indices, or indices joined by ``+`` (``"1+3"``), as the command line writes them.
     ``measure_at`` is the event the forward headway is measured between: ``"arrival"`` (the second
     each bus arrived at the stop) or ``"ready"`` (the second each was first ready to leave it).
+    ``only_between_buses`` holds only a bus with a bus in service ahead of it and one behind it (the
+    buses of the trips before and after its own in the timetable), as the EXACT testbed does; the
+    others leave when ready.
+
+    The forward headway's corner cases (see :meth:`forward_headway_s`): the first bus at a stop
+    measures from the virtual bus of the scenario's start (``startup.arrivals =
+    "after_virtual_bus"``, the testbed's bus 0), or takes the target headway without one; a bus
+    whose leader has since left the route still measures from the leader's event there; of buses
+    whose events fall in the same second, each measures from the one before it, moved by the part of
+    that bus's hold the group's first bus did not get, so a group of any size leaves spaced.
     """
 
     def __init__(self, *, control_stops: str | list[int] | tuple[int, ...] = "all", cruise_level: float = 1.0,
-                 measure_at: str = "arrival") -> None:
+                 measure_at: str = "arrival", only_between_buses: bool = False) -> None:
         super().__init__(cruise_level=cruise_level)
         if measure_at not in ("arrival", "ready"):
             raise ConfigError(f"policy {self.name}: `measure_at` must be 'arrival' or 'ready', got {measure_at!r}")
+        if not isinstance(only_between_buses, bool):
+            raise ConfigError(f"policy {self.name}: `only_between_buses` must be true or false, "
+                              f"got {only_between_buses!r}")
         self.measure_at = measure_at
+        self.only_between_buses = only_between_buses
         self._control_spec = control_stops
         self.control_stops: tuple[int, ...] = ()
         self.holds: list[tuple[int, int, int, float]] = []  # (bus, stop, ready_s, hold_s), for inspection
         self._seen: dict[int, tuple[int, int, int]] = {}
-        self._last_arrival: dict[int, int] = {}
-        self._prev_arrival: dict[int, int | None] = {}
-        self._last_ready: dict[int, int] = {}
+        # per stop, the last event there (its second and bus); per bus, its leader's at its stop
+        self._last_arrival: dict[int, tuple[int, int]] = {}
+        self._leader_arrival: dict[int, tuple[int, int] | None] = {}
+        self._last_ready: dict[int, tuple[int, int]] = {}
+        # per stop and bus: its last measured event second there, its release second and that of the
+        # first bus of its same-second group
+        self._released: dict[int, dict[int, tuple[int, float, float]]] = {}
         self._visit: dict[int, tuple[int, int, int]] = {}
         self._release_at: dict[int, float] = {}
+        self._virtual: tuple[list[float], list[float]] | None = None
+
+    def expected_hold_s(self) -> float:
+        """The mean hold the rule gives a bus at a control stop in steady state (its virtual bus holds it)."""
+        return 0.0
+
+    def adapt_scenario(self, scenario: Scenario) -> Scenario:
+        """The scenario in headway mode; with a virtual-bus start its virtual bus holds as this rule's buses.
+
+        The virtual bus of ``startup.arrivals = "after_virtual_bus"`` holds :meth:`expected_hold_s` at
+        this policy's control stops (``startup.virtual_hold_s`` and ``virtual_hold_stops``), so the
+        riders' start and the first bus's forward headway follow from the policy on every command. A
+        scenario that sets ``virtual_hold_s`` itself (above 0) keeps it.
+        """
+        adapted = super().adapt_scenario(scenario)
+        su = adapted.startup
+        hold = self.expected_hold_s()
+        if su.arrivals != "after_virtual_bus" or su.virtual_hold_s > 0 or hold <= 0:
+            return adapted
+        stops = _parse_stops(self.name, self._control_spec, adapted.n_stops)
+        data = adapted.model_dump()
+        data["startup"]["virtual_hold_s"] = hold
+        data["startup"]["virtual_hold_stops"] = None if len(stops) == adapted.n_stops - 1 else list(stops)
+        return Scenario.from_dict(data, source=adapted.name)
 
     def reset(self, model: PlantModel) -> None:
         super().reset(model)
@@ -214,10 +257,12 @@ class HoldingPolicy(NoControlPolicy):
         self.holds = []
         self._seen = {}
         self._last_arrival = {}
-        self._prev_arrival = {}
+        self._leader_arrival = {}
         self._last_ready = {}
+        self._released = {}
         self._visit = {}
         self._release_at = {}
+        self._virtual = virtual_bus_s(model.scenario, model.timetable)
 
     def target_headway_s(self) -> float:
         """Return the headway the rule aims at: the scenario's scheduled headway unless overridden."""
@@ -228,22 +273,57 @@ class HoldingPolicy(NoControlPolicy):
         """Return the hold of ``bus``, first ready at its stop at ``state.t_s``.
 
         ``forward_s`` is the forward headway between the same event (``measure_at``) of the bus
-        ahead at this stop and of this bus, None when no bus has been there before.
+        ahead at this stop and of this bus (:meth:`forward_headway_s`), None when there is no bus
+        ahead to measure from (no bus before at the stop and no virtual bus).
         """
+
+    def forward_headway_s(self, stop: int, event_s: float, leader: tuple[int, int] | None) -> float | None:
+        """The forward headway of a bus whose event at ``stop`` is ``event_s``; ``leader``: the event before it.
+
+        ``leader`` is (second, bus) of the previous event of the same kind at the stop, None for the
+        first bus there, which measures from the virtual bus (None without one). A leader whose event
+        is in the same second counts from its event moved by its own hold minus the hold of the first
+        bus of that second (both known once decided): two buses tied get 0 s and the second is held
+        ``gain * H`` more; a third one is held more again, by the second's extra hold.
+        """
+        if leader is None:
+            if self._virtual is None:
+                return None
+            virtual = self._virtual[0 if self.measure_at == "arrival" else 1][stop]
+            return float(event_s - virtual)
+        lead_s, lead_bus = leader
+        reference = float(lead_s)
+        if lead_s == event_s:
+            released = self._released.get(stop, {}).get(lead_bus)
+            if released is not None and released[0] == lead_s:  # decided at this visit
+                reference += released[1] - released[2]
+        return float(event_s) - reference
+
+    def has_neighbours(self, state: PlantState, bus: BusState) -> bool:
+        """Whether the buses of the trips just before and after this bus's trip are in service."""
+        tt = self.model.timetable
+        trip = tt.trip_of(bus.index, bus.ordinal)
+        if trip is None or trip == 0 or trip + 1 >= tt.n_trips:
+            return False
+        for other in (int(tt.trip_bus[trip - 1]), int(tt.trip_bus[trip + 1])):
+            b = state.buses[other]
+            if b.mode == GARAGE or self.model.schedule_of(b) is None:
+                return False
+        return True
 
     def decide(self, state: PlantState) -> list[int]:
         model = self.model
         t = state.t_s
-        # Buses in the order they arrived (then by index): of two buses that arrived or became ready
-        # in the same second, the first is the leader and the second's forward headway is 0 s, so
-        # the two never get equal holds and leave together.
+        # Buses in the order they arrived (then by index): of buses that arrived or became ready in
+        # the same second, each measures from the one before it (forward_headway_s), so they never
+        # get equal holds and leave together.
         dwelling = sorted((b for b in state.buses if b.mode == DWELL), key=lambda b: (b.arrival_s, b.index))
         for bus in dwelling:
             visit = (bus.ordinal, bus.stop, bus.arrival_s)
             if self._seen.get(bus.index) != visit:
                 self._seen[bus.index] = visit
-                self._prev_arrival[bus.index] = self._last_arrival.get(bus.stop)
-                self._last_arrival[bus.stop] = bus.arrival_s
+                self._leader_arrival[bus.index] = self._last_arrival.get(bus.stop)
+                self._last_arrival[bus.stop] = (bus.arrival_s, bus.index)
         for bus in dwelling:
             if bus.stop not in self.control_stops:
                 continue
@@ -251,16 +331,26 @@ class HoldingPolicy(NoControlPolicy):
             if self._visit.get(bus.index) == visit or not is_ready(model, state, bus):
                 continue
             self._visit[bus.index] = visit
-            previous_ready = self._last_ready.get(bus.stop)
-            self._last_ready[bus.stop] = t
+            leader_ready = self._last_ready.get(bus.stop)
+            self._last_ready[bus.stop] = (t, bus.index)
             if self.measure_at == "arrival":
-                previous = self._prev_arrival.get(bus.index)
-                forward = None if previous is None else float(bus.arrival_s - previous)
+                leader = self._leader_arrival.get(bus.index)
+                event = bus.arrival_s
             else:
-                forward = None if previous_ready is None else float(t - previous_ready)
+                leader, event = leader_ready, t
+            forward = self.forward_headway_s(bus.stop, event, leader)
             hold = self.hold_s(state, bus, forward)
+            if self.only_between_buses and not self.has_neighbours(state, bus):
+                hold = 0.0
             self._release_at[bus.index] = t + hold
             self.holds.append((bus.index, bus.stop, t, hold))
+            released = self._released.setdefault(bus.stop, {})
+            first = t + hold
+            if leader is not None and leader[0] == event:
+                lead = released.get(leader[1])
+                if lead is not None and lead[0] == event:
+                    first = lead[2]
+            released[bus.index] = (event, t + hold, first)
         return super().decide(state)
 
     def _release(self, state: PlantState, bus: BusState) -> bool:
@@ -287,7 +377,10 @@ class HoldingPolicy(NoControlPolicy):
         return self.target_headway_s() if best is None else best - t
 
     def describe(self) -> dict[str, object]:
-        return {**super().describe(), "control_stops": self._describe_stops()}
+        out: dict[str, object] = {**super().describe(), "control_stops": self._describe_stops()}
+        if self.only_between_buses:
+            out["only_between_buses"] = True
+        return out
 
     def _describe_stops(self) -> object:
         spec = self._control_spec
@@ -309,8 +402,10 @@ class ForwardHeadwayPolicy(HoldingPolicy):
         control_stops: str | list[int] | tuple[int, ...] = "all",
         cruise_level: float = 1.0,
         measure_at: str = "arrival",
+        only_between_buses: bool = False,
     ) -> None:
-        super().__init__(control_stops=control_stops, cruise_level=cruise_level, measure_at=measure_at)
+        super().__init__(control_stops=control_stops, cruise_level=cruise_level, measure_at=measure_at,
+                         only_between_buses=only_between_buses)
         self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0)
         self.slack_s = _number(self.name, "slack_s", slack_s, low=0.0)
         self.target = None if target_headway_s is None else _number(
@@ -318,6 +413,10 @@ class ForwardHeadwayPolicy(HoldingPolicy):
 
     def target_headway_s(self) -> float:
         return self.target if self.target is not None else super().target_headway_s()
+
+    def expected_hold_s(self) -> float:
+        """The slack: the forward headway's mean is the target, so the mean hold is the slack."""
+        return self.slack_s
 
     def hold_s(self, state: PlantState, bus: BusState, forward_s: float | None) -> float:
         target = self.target_headway_s()
@@ -341,10 +440,16 @@ class TwoWayPolicy(HoldingPolicy):
         control_stops: str | list[int] | tuple[int, ...] = "all",
         cruise_level: float = 1.0,
         measure_at: str = "arrival",
+        only_between_buses: bool = False,
     ) -> None:
-        super().__init__(control_stops=control_stops, cruise_level=cruise_level, measure_at=measure_at)
+        super().__init__(control_stops=control_stops, cruise_level=cruise_level, measure_at=measure_at,
+                         only_between_buses=only_between_buses)
         self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0)
         self.slack_s = _number(self.name, "slack_s", slack_s, low=0.0)
+
+    def expected_hold_s(self) -> float:
+        """The slack: the backward and forward headways have equal means."""
+        return self.slack_s
 
     def hold_s(self, state: PlantState, bus: BusState, forward_s: float | None) -> float:
         # Both gaps between arrivals at this stop: the follower's predicted one minus this bus's,
@@ -367,8 +472,10 @@ class SelfCoordinatingPolicy(HoldingPolicy):
         gain: float = 0.3,
         control_stops: str | list[int] | tuple[int, ...] = "all",
         cruise_level: float = 1.0,
+        only_between_buses: bool = False,
     ) -> None:
-        super().__init__(control_stops=control_stops, cruise_level=cruise_level)
+        super().__init__(control_stops=control_stops, cruise_level=cruise_level,
+                         only_between_buses=only_between_buses)
         self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0, high_open=True)
 
     def hold_s(self, state: PlantState, bus: BusState, forward_s: float | None) -> float:
@@ -379,7 +486,14 @@ class SelfCoordinatingPolicy(HoldingPolicy):
 
 
 class ScheduleHoldingPolicy(HoldingPolicy):
-    """Schedule-based "simple control" (Xuan, Argote & Daganzo 2011): keep a share of the lateness."""
+    """Schedule-based "simple control" (Xuan, Argote & Daganzo 2011): keep a share of the lateness.
+
+    ``measure_at = "ready"`` (the default) holds ``max(0, slack + gain e_a - e_r)`` at the ready
+    second, where the dwell is known; ``"arrival"`` is the paper's form at arrival, the dwell
+    predicted from the gap to the bus ahead: ``max(0, slack + (gain - 1) e_a + beta (e_a' - e_a))``,
+    ``e_a'`` the arrival deviation of the bus before it at the stop (0 for the virtual bus), ``beta``
+    the stop's arrival rate over the boarding rate unless given (the EXACT testbed's two forms).
+    """
 
     name = "schedule-holding"
 
@@ -389,10 +503,28 @@ class ScheduleHoldingPolicy(HoldingPolicy):
         slack_s: float = 20.0,
         control_stops: str | list[int] | tuple[int, ...] = "all",
         cruise_level: float = 1.0,
+        measure_at: str = "ready",
+        beta: float | None = None,
+        only_between_buses: bool = False,
     ) -> None:
-        super().__init__(control_stops=control_stops, cruise_level=cruise_level)
+        super().__init__(control_stops=control_stops, cruise_level=cruise_level, measure_at=measure_at,
+                         only_between_buses=only_between_buses)
         self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0)
         self.slack_s = _number(self.name, "slack_s", slack_s, low=0.0)
+        self.beta = None if beta is None else _number(self.name, "beta", beta, low=0.0)
+        self._arrival_dev: dict[int, float] = {}  # per stop: the arrival deviation of the last bus there
+        self._leader_dev: dict[int, float] = {}  # per bus: that of the bus before it at its stop
+        self._seen_dev: dict[int, tuple[int, int, int]] = {}
+
+    def reset(self, model: PlantModel) -> None:
+        super().reset(model)
+        self._arrival_dev = {}
+        self._leader_dev = {}
+        self._seen_dev = {}
+
+    def expected_hold_s(self) -> float:
+        """The slack: the virtual schedule adds it at every control stop."""
+        return self.slack_s
 
     def virtual_schedule(self, bus: BusState) -> tuple[float, float] | None:
         """(arrival, ready) of the virtual schedule at the bus's stop: the timetable plus the slack upstream.
@@ -409,17 +541,47 @@ class ScheduleHoldingPolicy(HoldingPolicy):
         shift = self.slack_s * upstream
         return arr + shift, dep + shift
 
+    def decide(self, state: PlantState) -> list[int]:
+        if self.measure_at == "arrival":
+            for bus in sorted((b for b in state.buses if b.mode == DWELL), key=lambda b: (b.arrival_s, b.index)):
+                visit = (bus.ordinal, bus.stop, bus.arrival_s)
+                if self._seen_dev.get(bus.index) == visit:
+                    continue
+                self._seen_dev[bus.index] = visit
+                virtual = self.virtual_schedule(bus)
+                dev = 0.0 if virtual is None else bus.arrival_s - virtual[0]
+                self._leader_dev[bus.index] = self._arrival_dev.get(bus.stop, 0.0)
+                self._arrival_dev[bus.stop] = dev
+        return super().decide(state)
+
+    def beta_at(self, stop: int, t_s: int) -> float:
+        """``beta``: the given one, or the stop's mean arrival rate over the boarding door's mean rate."""
+        if self.beta is not None:
+            return self.beta
+        model = self.model
+        batch_s = t_s - t_s % model.period
+        rate = model.batch_distribution(stop, batch_s).mean / model.period
+        return rate / model.board_rate
+
     def hold_s(self, state: PlantState, bus: BusState, forward_s: float | None) -> float:
         virtual = self.virtual_schedule(bus)
         if virtual is None:
             return 0.0
         arrival_dev = bus.arrival_s - virtual[0]  # epsilon: lateness at arrival
+        if self.measure_at == "arrival":
+            leader_dev = self._leader_dev.get(bus.index, 0.0)
+            beta = self.beta_at(bus.stop, state.t_s)
+            return max(0.0, self.slack_s + (self.gain - 1.0) * arrival_dev + beta * (leader_dev - arrival_dev))
         ready_dev = state.t_s - virtual[1]  # lateness at the ready second
         # leave at the virtual departure (ready + slack) plus the share `gain` of the arrival lateness
         return max(0.0, self.slack_s + self.gain * arrival_dev - ready_dev)
 
     def describe(self) -> dict[str, object]:
-        return {**super().describe(), "gain": self.gain, "slack_s": self.slack_s}
+        out: dict[str, object] = {**super().describe(), "gain": self.gain, "slack_s": self.slack_s,
+                                  "measure_at": self.measure_at}
+        if self.measure_at == "arrival":
+            out["beta"] = self.beta
+        return out
 
 
 def _number(policy: str, field: str, value: object, *, low: float | None = None, high: float | None = None,

@@ -463,7 +463,10 @@ def describe_startup(scenario: Scenario) -> str:
     """One sentence saying how the runs started and what the measures cover."""
     su = scenario.startup
     if su.arrivals == "after_virtual_bus":
-        hold = f", holding {su.virtual_hold_s:g} s at every street stop" if su.virtual_hold_s else ""
+        where = ("every street stop" if su.virtual_hold_stops is None
+                 else "stops " + ", ".join(str(m) for m in su.virtual_hold_stops))
+        hold = (f", holding {su.virtual_hold_s:g} s at {where}" if su.virtual_hold_s
+                else "; a holding strategy's virtual bus holds its mean hold, the slack, at its control stops")
         start = (f"Passengers start arriving at each stop once a virtual bus, one scheduled headway ahead of the "
                  f"first trip{hold}, is ready to leave it (startup.arrivals = after_virtual_bus)")
     else:
