@@ -412,6 +412,30 @@ def test_schedule_holding_keeps_a_share_of_the_arrival_lateness(model: PlantMode
     assert sched is not None and policy.virtual_schedule(at_stop2) == (sched[0] + 20, sched[1] + 20)
 
 
+def test_schedule_holding_at_arrival_predicts_the_dwell_from_the_bus_ahead(model: PlantModel) -> None:
+    """The arrival form: D = slack + (f - 1) e_a + beta (e_a of the bus ahead - e_a), beta = rate / boarding rate."""
+    policy = ScheduleHoldingPolicy(gain=0.2, slack_s=20, measure_at="arrival")
+    policy.reset(model)
+    first = at_stop1(0, 0)
+    virtual0 = policy.virtual_schedule(first)
+    assert virtual0 is not None
+    # bus 0 arrives 10 s early and is ready 4 s later: the bus ahead is the virtual bus (e_a' = 0)
+    a0 = int(virtual0[0]) - 10
+    policy.decide(state_at(a0 + 4, [at_stop1(0, a0), garage(1), garage(2), garage(3)]))
+    beta = (2.09 / 60) / 0.5  # bellaire's batch mean a minute over 0.5 riders a second
+    assert policy.beta_at(1, a0 + 4) == pytest.approx(beta)
+    assert policy.holds[-1][3] == pytest.approx(20 + (0.2 - 1) * -10 + beta * (0 - -10))
+    # bus 1 arrives 40 s late behind it: e_a' = -10 s
+    virtual1 = policy.virtual_schedule(at_stop1(1, 0))
+    assert virtual1 is not None
+    a1 = int(virtual1[0]) + 40
+    policy.decide(state_at(a1 + 5, [leaving_stop1(0), at_stop1(1, a1), garage(2), garage(3)]))
+    assert policy.holds[-1][3] == max(0.0, 20 + (0.2 - 1) * 40 + beta * (-10 - 40))
+    given = ScheduleHoldingPolicy(measure_at="arrival", beta=0.5)
+    given.reset(model)
+    assert given.beta_at(1, 0) == 0.5 and given.describe()["beta"] == 0.5
+
+
 # --- parameters and modes -------------------------------------------------------------------
 @pytest.mark.parametrize(("name", "params", "match"), [
     ("forward-headway", {"gain": 1.5}, r"`gain` must be from 0 to 1, got 1.5"),

@@ -166,6 +166,54 @@ def test_the_corridor_is_the_testbed_corridor() -> None:
     assert [model.batch_distribution(m, 20_000).mean for m in (0, 1, 34, 35)] == pytest.approx(
         [0.0, 4 / 60, 4 / 60, 0.0])
     assert corridor_scenario(stops=10, hours=3).n_stops == 11
+    # as the testbed ships it: link times N(50, 5) s, boarding times N(2, 0.5) s rounded to the second
+    assert sc.traffic.link_time_cv == 0.1
+    assert sc.boarding.board_time_s is not None and sc.boarding.board_time_s.values == [1, 2, 3]
+    assert model.board_time is not None and model.board_time.mean == pytest.approx(2.0, abs=1e-3)
+    quiet = corridor_scenario(noise=False)
+    assert quiet.traffic.link_time_cv == 0 and quiet.boarding.board_time_s is None
+
+
+def link_times(sc: Scenario, seed: int) -> np.ndarray:
+    """Seconds from each departure to the next arrival of the same bus (the runs over the links)."""
+    deps = simulate(make_policy("no-control"), BuiltinPlant(sc), seed=seed, duration_s=2400,
+                    record_timing=False).tables["departures"].dropna(subset=["departure_s"])
+    deps = deps.sort_values(["bus", "arrival_s"])
+    runs = deps.groupby("bus")["arrival_s"].shift(-1) - deps["departure_s"]
+    return runs.dropna().to_numpy(float)
+
+
+def test_link_noise_draws_each_run_over_a_link_from_its_own_stream() -> None:
+    """traffic.link_time_cv: the run times spread by about the cv; arrivals and draws stay the seed's."""
+    quiet = corridor_scenario(stops=6, hours=1.0, noise=False)
+    data = quiet.model_dump()
+    data["traffic"]["link_time_cv"] = 0.1
+    data["route"]["zone_half_width_m"] = 25.0  # room for a faster run's 1 s step
+    noisy = Scenario.from_dict(data)
+    fixed, drawn = link_times(quiet, 0), link_times(noisy, 0)
+    assert np.ptp(fixed) <= 1  # 50 s runs give or take the zone's second
+    assert drawn.std() / drawn.mean() == pytest.approx(0.1, abs=0.03) and drawn.mean() == pytest.approx(50, abs=2)
+    assert not np.array_equal(link_times(noisy, 1), drawn)  # another seed, other runs
+    assert np.array_equal(link_times(noisy, 0), drawn)  # the same seed, the same runs
+    # the link draws come from a stream of their own: the riders' arrivals are the seed's as without them
+    a = simulate(make_policy("no-control"), BuiltinPlant(quiet), seed=0, duration_s=2400,
+                 record_timing=False).tables["passengers"]
+    b = simulate(make_policy("no-control"), BuiltinPlant(noisy), seed=0, duration_s=2400,
+                 record_timing=False).tables["passengers"]
+    assert a.groupby(["stop", "arrival_s"]).size().equals(b.groupby(["stop", "arrival_s"]).size())
+
+
+def test_link_noise_needs_a_zone_a_faster_run_fits() -> None:
+    """With link noise a fixed factor may be beaten: the zone bounds the fastest run, as for drawn factors."""
+    data = corridor_scenario(stops=4, hours=1.0, noise=False).model_dump()
+    data["traffic"]["link_time_cv"] = 0.1
+    sc = Scenario.from_dict(data)
+    assert sc.max_traffic_mps == 20.0  # the zone (20 m) allows no faster step: runs are only slowed
+    data["route"]["zone_half_width_m"] = 25.0
+    assert Scenario.from_dict(data).max_traffic_mps == 50.0
+    data["traffic"]["link_time_cv"] = -0.1
+    with pytest.raises(ScenarioError, match="link_time_cv"):
+        Scenario.from_dict(data)
 
 
 # --- compare and the command line -------------------------------------------------------------

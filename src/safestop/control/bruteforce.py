@@ -82,6 +82,9 @@ class _ReplayDraws:
     def traffic(self, bus: int, ordinal: int) -> float:
         return self._traffic
 
+    def link_time_factor(self, bus: int, ordinal: int, segment: int) -> float:
+        return 1.0  # the reference expects over the riders only, as the program does
+
 
 def _pairs(dist: CountDistribution) -> Outcomes:
     return list(zip(dist.values.tolist(), dist.probs.tolist(), strict=True))

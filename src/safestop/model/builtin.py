@@ -77,7 +77,13 @@ def _bellaire_od() -> dict[str, object]:
     return data
 
 
-def corridor_data(stops: int = 35, hours: float = 4.0, virtual_hold_s: float = 0.0) -> dict[str, object]:
+# The testbed's boarding time N(2 s, 0.5 s) rounded to the second, the tails folded into 1 s and 3 s so
+# the mean stays 2 s: P(1) = P(x < 1.5), P(2) = P(1.5 <= x < 2.5), P(3) = P(x >= 2.5) (sd 0.56 s)
+TESTBED_BOARD_TIME: dict[str, list[int] | list[float]] = {"values": [1, 2, 3], "cdf": [0.1587, 0.8413, 1.0]}
+
+
+def corridor_data(stops: int = 35, hours: float = 4.0, virtual_hold_s: float = 0.0,
+                  noise: bool = True) -> dict[str, object]:
     """The EXACT testbed's homogeneous corridor (``corridor-35``), or a shorter one, as a mapping.
 
     The start terminal is the depot, the ``stops`` stops follow 1 km apart, and the last 1 km link
@@ -85,7 +91,10 @@ def corridor_data(stops: int = 35, hours: float = 4.0, virtual_hold_s: float = 0
     at the depot after it, as the testbed retires a bus at the end terminal: no bus is reused, so
     no late return delays a dispatch. Boarding only (nobody alights before the end terminal), 2 s a
     rider, Poisson arrivals every second at every stop but the last (whose riders only get off).
-    The measures cover the trips dispatched from 3000 s to 9000 s (for runs shorter than 9000 s:
+    As the testbed ships it (``noise``), each link's run time is drawn per bus from N(50 s, 5 s)
+    (``traffic.link_time_cv = 0.1``) and each rider's boarding time from N(2 s, 0.5 s), rounded to
+    the second (1, 2 or 3 s: :data:`TESTBED_BOARD_TIME`); without it every link takes 50 s and
+    every boarding 2 s. The measures cover the trips dispatched from 3000 s to 9000 s (for runs shorter than 9000 s:
     from a quarter to five eighths of the run). See docs/strategies.md, "The corridor".
     """
     if isinstance(stops, bool) or not isinstance(stops, int) or stops < 2:
@@ -101,12 +110,15 @@ def corridor_data(stops: int = 35, hours: float = 4.0, virtual_hold_s: float = 0
         "description": (
             f"The EXACT testbed's corridor: {stops} stops 1 km apart, 50 s links, a dispatch every 300 s, "
             f"Poisson 4 riders a minute at stops 1-{stops - 1}, 2 s a boarding, nobody alights, "
-            f"{hours:g} h, warm start."
+            f"{hours:g} h, warm start" + (", link times N(50, 5) s and boarding times N(2, 0.5) s." if noise
+                                         else ", no link or boarding noise.")
         ),
-        "route": {"loop_length_m": 1000.0 * (stops + 1), "zone_half_width_m": 10.0, "stops": route},
-        # one speed step of 20 m/s: a bus runs 1 km in 50 s and enters a 20 m zone without braking
+        # one speed step of 20 m/s: a bus runs 1 km in 50 s and enters the zone without braking; with
+        # link noise the zone is 50 m long, so a step of up to 50 m/s (a 20 s link, 6 sd short) fits it
+        "route": {"loop_length_m": 1000.0 * (stops + 1), "zone_half_width_m": 25.0 if noise else 10.0,
+                  "stops": route},
         "speed": {"level_step": 1.0, "max_level": 2.0},
-        "traffic": {"factor_mps": 20.0, "distribution": "fixed"},
+        "traffic": {"factor_mps": 20.0, "distribution": "fixed", "link_time_cv": 0.1 if noise else 0.0},
         # a dispatch every 300 s from 300 s on (the testbed's first bus leaves one headway after 0 s)
         "timetable": {"nominal_speed_mps": 20.0, "buses": max(1, span // 300), "headway_s": 300.0,
                       "start_s": 300, "service_span_s": span},
@@ -115,16 +127,18 @@ def corridor_data(stops: int = 35, hours: float = 4.0, virtual_hold_s: float = 0
         "alighting": {"values": [0], "cdf": [1.0]},
         # capacity and the hold cap are bounds that never bind (a bus carries at most a few thousand,
         # a hold never lasts a day); each is the largest a scenario may hold (safestop.model.scenario)
-        "boarding": {"board_rate_pps": 0.5, "alight_rate_pps": 0.5, "capacity": 10_000},
+        "boarding": {"alight_rate_pps": 0.5, "capacity": 10_000,
+                     **({"board_time_s": TESTBED_BOARD_TIME} if noise else {"board_rate_pps": 0.5})},
         "operations": {"mode": "headway", "max_hold_s": 86_400},
         "startup": {"arrivals": "after_virtual_bus", "virtual_hold_s": virtual_hold_s,
                     "warmup_s": window[0], "measure_until_s": window[1]},
     }
 
 
-def corridor_scenario(stops: int = 35, hours: float = 4.0, virtual_hold_s: float = 0.0) -> Scenario:
+def corridor_scenario(stops: int = 35, hours: float = 4.0, virtual_hold_s: float = 0.0,
+                      noise: bool = True) -> Scenario:
     """The corridor of :func:`corridor_data` as a scenario."""
-    return Scenario.from_dict(corridor_data(stops, hours, virtual_hold_s), source="corridor")
+    return Scenario.from_dict(corridor_data(stops, hours, virtual_hold_s, noise), source="corridor")
 
 
 def _corridor_35() -> dict[str, object]:

@@ -52,6 +52,7 @@ class Exogenous(Protocol):
     def traffic(self, bus: int, ordinal: int) -> float: ...
     def destination(self, stop: int, rider: int, dist: CountDistribution) -> int: ...
     def boarding_done(self, bus: int, n: int, elapsed_s: int, dist: CountDistribution) -> bool: ...
+    def link_time_factor(self, bus: int, ordinal: int, segment: int) -> float: ...
 
 
 class BusState:
@@ -138,6 +139,8 @@ class PlantModel:
         speeds = route.segment_speeds_mps
         self.segment_speeds: tuple[float, ...] | None = tuple(speeds) if speeds is not None else None
         self.factor_mps = scenario.traffic.factor_mps
+        self.link_noise = scenario.traffic.link_time_cv > 0
+        self.link_min_mps = scenario.traffic.min_mps
         self.n_levels = scenario.speed.n_levels
         self.ud_min = 1.0
         self.ud_max = scenario.speed.max_level - self.lam
@@ -233,6 +236,13 @@ class PlantModel:
         trips = self._schedules[bus.index]
         ordinal = bus.ordinal
         return trips[ordinal][bus.stop] if 0 <= ordinal < len(trips) else None
+
+    def link_max_mps(self, segment: int) -> float:
+        """The fastest a bus may run ``segment`` at level 1: its lam step must fit the zone (link noise's bound)."""
+        top = self.scenario.max_traffic_mps
+        if self.segment_speeds is None:
+            return top
+        return self.segment_speeds[segment] * top / self.factor_mps
 
     def segment_mps(self, bus: BusState, segment: int) -> float:
         """The bus's metres a second at level 1 on ``segment`` (stop ``segment`` to the next).
@@ -354,6 +364,10 @@ def advance(
             if model.segment_speeds is not None:  # onto the segment from this stop: its own step
                 bus.traffic_mps = rules.segment_mps(model.segment_speeds[bus.stop], bus.traffic_draw_mps,
                                                     model.factor_mps)
+            if model.link_noise:  # per-link noise: this run's speed on the segment
+                base = bus.traffic_mps if model.segment_speeds is not None else bus.traffic_draw_mps
+                g = exo.link_time_factor(bus.index, bus.ordinal, bus.stop)
+                bus.traffic_mps = min(max(base / g, model.link_min_mps), model.link_max_mps(bus.stop))
             bus.stop = (bus.stop + 1) % model.n_stops
             bus.board_credit = bus.alight_credit = 0.0
             bus.to_alight = 0  # riders a forced departure did not let off ride on (with od: retargeted above)

@@ -52,7 +52,7 @@ class ExogenousProcess:
         self._scenario = scenario
         root = np.random.SeedSequence(self.seed)
         # children 0-2 are the SeedSequences spawn(3) gave, so their draws are unchanged
-        arrivals, alighting, traffic, destinations, boarding = root.spawn(5)
+        arrivals, alighting, traffic, destinations, boarding, links = root.spawn(6)
         n_buses = scenario.timetable.buses
         self._arrival = [_UniformStream(s) for s in arrivals.spawn(scenario.n_stops)]
         self._alight = [_UniformStream(s) for s in alighting.spawn(n_buses)]
@@ -62,6 +62,9 @@ class ExogenousProcess:
         self._destination = ([_UniformStream(s) for s in destinations.spawn(scenario.n_stops)]
                              if scenario.alighting.od is not None else [])
         self._board = [_UniformStream(s) for s in boarding.spawn(n_buses)]
+        # per-link noise (traffic.link_time_cv): one stream per bus, draw ordinal * stops + segment
+        self._link = ([_UniformStream(s) for s in links.spawn(n_buses)]
+                      if scenario.traffic.link_time_cv > 0 else [])
         self._alight_dist = scenario.alighting.distribution()
         # the demand and the virtual-bus start (which empties early batches; it draws nothing)
         self._batches = BatchDistributions(scenario, build_timetable(scenario))
@@ -95,6 +98,21 @@ class ExogenousProcess:
         drawn for the boarding whoever the rider is (as the alighting draw is the visit's).
         """
         return elapsed_s >= dist.quantile(self._board[bus][n])
+
+    def link_time_factor(self, bus: int, ordinal: int, segment: int) -> float:
+        """The run-time factor ``g`` of ``bus``'s ``ordinal``-th trip over ``segment`` (1 without link noise).
+
+        A normal draw of mean 1 and cv ``traffic.link_time_cv``, at least 0.2; the uniform behind it
+        is the bus's draw ``ordinal * stops + segment``, whatever the policy did before.
+        """
+        cv = self._scenario.traffic.link_time_cv
+        if cv <= 0:
+            return 1.0
+        from statistics import NormalDist
+
+        u = self._link[bus][ordinal * self._scenario.n_stops + segment]
+        z = NormalDist().inv_cdf(min(max(u, 1e-12), 1 - 1e-12))
+        return max(0.2, 1.0 + cv * z)
 
     def traffic(self, bus: int, ordinal: int) -> float:
         """Traffic factor of ``bus``'s ``ordinal``-th trip."""

@@ -142,7 +142,13 @@ class SpeedConfig(_Model):
 
 
 class TrafficConfig(_Model):
-    """Traffic factor c (m/s at level 1): fixed, or drawn per bus at the start of each trip."""
+    """Traffic factor c (m/s at level 1): fixed, or drawn per bus at the start of each trip.
+
+    ``link_time_cv`` adds noise per link: as a bus departs onto a segment its speed there is divided
+    by a draw ``g`` of a normal distribution of mean 1 and cv ``link_time_cv`` (``g`` at least 0.2,
+    the speed within ``[min_mps, max_mps]``), so the run takes about ``g`` times its time (the EXACT
+    testbed draws each link's run time from ``N(T, cv T)``, at least 10 s of a 50 s link).
+    """
 
     factor_mps: float = Field(gt=0.0, le=MAX_SPEED_MPS)
     distribution: Literal["fixed", "lognormal", "uniform"] = "fixed"
@@ -150,6 +156,10 @@ class TrafficConfig(_Model):
     min_mps: float = Field(default=0.5, gt=0.0, le=MAX_SPEED_MPS, description="draws are clipped to [min_mps, max_mps]")
     max_mps: float | None = Field(default=None, gt=0.0, le=MAX_SPEED_MPS,
                                   description="default: the largest c whose lam step fits a zone")
+    link_time_cv: float = Field(
+        default=0.0, ge=0.0, le=0.8,
+        description="per-link noise: each run over a segment takes its time times a normal draw of mean 1 "
+                    "and this cv (at least 0.2), drawn as the bus departs onto it; 0: none")
 
     @model_validator(mode="after")
     def _check_bounds(self) -> TrafficConfig:
@@ -482,8 +492,9 @@ class StartupConfig(_Model):
 
     ``arrivals = "after_virtual_bus"``: passengers arrive at a stop only after a virtual bus,
     one scheduled headway ahead of the first trip, is ready to leave it (its scheduled departure
-    minus the headway, later by ``virtual_hold_s`` for every street stop before it: a virtual bus
-    that holds as a holding strategy's buses will); before that the stop is empty. The arrival
+    minus the headway, later by ``virtual_hold_s`` for every street stop before it, or for every
+    one of ``virtual_hold_stops`` before it: a virtual bus that holds as a holding strategy's buses
+    will); before that the stop is empty. The arrival
     draws stay the seeded per-stop streams: the start only decides from which batch on a stop's
     draws count. ``warmup_s`` and ``measure_until_s`` bound what the measures count
     (``safestop.sim.measure_window``).
@@ -495,6 +506,9 @@ class StartupConfig(_Model):
     virtual_hold_s: float = Field(
         default=0.0, ge=0.0, le=86_400.0,
         description="after_virtual_bus: the virtual bus also holds this long at every street stop")
+    virtual_hold_stops: list[Annotated[int, Field(ge=1, le=MAX_STOPS)]] | None = Field(
+        default=None, max_length=MAX_STOPS,
+        description="the street stops the virtual bus holds at (default: every street stop)")
     warmup_s: int = Field(
         default=0, ge=0, le=MAX_TIME_S,
         description="measures ignore trips dispatched and passengers arriving before it")
@@ -557,6 +571,9 @@ class Scenario(_Model):
     @model_validator(mode="after")
     def _check_cross(self) -> Scenario:
         n_stops = len(self.route.stops)
+        for s in self.startup.virtual_hold_stops or ():
+            if s >= n_stops:
+                raise ValueError(f"`startup.virtual_hold_stops` must be street stops 1 to {n_stops - 1}, got {s}")
         step = self.speed.level_step * self.max_traffic_mps
         if step > 2.0 * self.route.zone_half_width_m:
             raise ValueError(
@@ -640,7 +657,7 @@ class Scenario(_Model):
         """Largest traffic factor a draw may take."""
         if self.traffic.max_mps is not None:
             return self.traffic.max_mps
-        if self.traffic.distribution == "fixed":
+        if self.traffic.distribution == "fixed" and self.traffic.link_time_cv == 0:
             return self.traffic.factor_mps
         return 2.0 * self.route.zone_half_width_m / self.speed.level_step
 

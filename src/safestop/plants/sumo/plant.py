@@ -81,6 +81,9 @@ class _Exogenous:
     def traffic(self, bus: int, ordinal: int) -> float:
         return self._est[bus].value
 
+    def link_time_factor(self, bus: int, ordinal: int, segment: int) -> float:
+        return 1.0  # SUMO's own traffic times the links
+
 
 class SumoPlant:
     """A plant whose buses are SUMO vehicles in background traffic (see the module docstring)."""
