@@ -7,6 +7,8 @@ same whatever else the run does) and, by the look-ahead controller, to take exac
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -98,7 +100,7 @@ def poisson_pmf(mean: float, tail: float = 1e-12) -> CountDistribution:
     """Poisson(mean) truncated where the remaining tail mass is below ``tail``, renormalised."""
     if mean <= 0.0:
         return CountDistribution.point(0)
-    probs = [float(np.exp(-mean))]
+    probs = [math.exp(-mean)]  # the C library's exp, whatever numpy's CPU dispatch (docs/model.md)
     total = probs[0]
     k = 0
     while 1.0 - total > tail and k < 10_000:

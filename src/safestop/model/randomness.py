@@ -11,6 +11,8 @@ see the same passengers whatever they do.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from safestop.errors import ConfigError
@@ -105,10 +107,13 @@ class ExogenousProcess:
         if cfg.distribution == "lognormal":
             from statistics import NormalDist
 
-            sigma2 = np.log1p(cfg.cv**2)
-            mu = np.log(cfg.factor_mps) - sigma2 / 2.0
-            c = float(np.exp(mu + np.sqrt(sigma2) * NormalDist().inv_cdf(min(max(u, 1e-12), 1 - 1e-12))))
+            # The C library's scalar functions, not numpy's: numpy's float64 exp and log take its own
+            # AVX-512 kernels on CPUs that have them and the C library's elsewhere, and the two differ
+            # in the last bit for some arguments (docs/model.md, "Floating point").
+            sigma2 = math.log1p(cfg.cv**2)
+            mu = math.log(cfg.factor_mps) - sigma2 / 2.0
+            c = math.exp(mu + math.sqrt(sigma2) * NormalDist().inv_cdf(min(max(u, 1e-12), 1 - 1e-12)))
         else:
-            half = cfg.factor_mps * cfg.cv * np.sqrt(3.0)
+            half = cfg.factor_mps * cfg.cv * math.sqrt(3.0)
             c = cfg.factor_mps - half + 2.0 * half * u
         return float(np.clip(c, cfg.min_mps, self._scenario.max_traffic_mps))
