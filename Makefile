@@ -28,18 +28,18 @@ run: $(VENV)/.base
 
 # The suite without the cases marked slow (under 10 minutes on a 2-core machine from a cold clone).
 test: $(VENV)/.test
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --dist loadscope
 
 # Every case, the slow scenario runs included.
 test-all: $(VENV)/.test
-	$(PY) -m pytest -q --run-slow
+	$(PY) -m pytest -q -n auto --dist loadscope --run-slow
 
 # Refresh the lock to today's newest releases within pyproject.toml's ranges, then run the whole
 # suite in a new environment built from it; a refresh that breaks a test is put back.
 lock: $(VENV)/.test
 	cp requirements/run.txt requirements/run.txt.old && cp requirements/test.txt requirements/test.txt.old
-	$(LOCK) -o requirements/run.txt --upgrade
 	$(LOCK) $(TEST_EXTRAS) -o requirements/test.txt --upgrade
+	$(LOCK) -c requirements/test.txt -o requirements/run.txt --upgrade  # the same versions, fewer packages
 	rm -rf .venv-lock
 	if $(MAKE) test-all VENV=.venv-lock; then rm requirements/*.old; \
 	else mv requirements/run.txt.old requirements/run.txt; mv requirements/test.txt.old requirements/test.txt; \

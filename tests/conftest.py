@@ -192,3 +192,20 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     if slow:
         config.hook.pytest_deselected(items=slow)
         items[:] = [item for item in items if item.get_closest_marker("slow") is None]
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Compile the controller's Numba kernels once, before any test or worker process starts.
+
+    The kernels are cached on disk (``njit(cache=True)``); on a fresh clone the cache is empty, and
+    every process that starts before it is written (``make test``'s workers, the commands the tests
+    start, their pools) would compile the same kernels again. One short run of the program at 5 s and
+    over the whole trip writes the cache; every later process loads it.
+    """
+    if hasattr(config, "workerinput") or config.option.collectonly:
+        return
+    from safestop import BuiltinPlant, builtin_scenario, make_policy, simulate
+
+    for horizon in (5, "trip"):
+        simulate(make_policy("lookahead", horizon_s=horizon), BuiltinPlant(builtin_scenario("bellaire")),
+                 seed=0, duration_s=120, record_timing=False)

@@ -158,9 +158,16 @@ def test_a_killed_compare_resumes_to_the_tables_of_an_uninterrupted_one(tmp_path
         pd.testing.assert_frame_equal(pd.read_parquet(twin), pd.read_parquet(run), check_exact=True, obj=str(twin))
 
 
+# Runs that cannot finish before the interrupt on any machine: a simulated day each (seconds of
+# work on the fastest machine), so the test does not race the machine's speed.
+A_DAY = ["--duration", "86400", "--allow-idle"]
+
+
 @pytest.mark.parametrize("command", [
-    ["reproduce", *REPRODUCE],
-    ["compare", "--scenario", "bellaire", "--policies", "baseline,lookahead", "--runs", "4", "--workers", "2"],
+    ["reproduce", "--runs", "2", "--horizons", "4", "--no-timing", "--no-sensitivity", "--workers", "2",
+     "--figures", "none", *A_DAY],
+    ["compare", "--scenario", "bellaire", "--policies", "baseline,lookahead", "--runs", "4", "--workers", "2",
+     *A_DAY],
 ])
 def test_ctrl_c_is_one_line_and_exit_130(tmp_path: Path, command: list[str]) -> None:
     proc = _start([*command, "--out", "out"], tmp_path)
