@@ -370,6 +370,46 @@ def test_the_virtual_bus_holds_as_the_policy_on_every_command() -> None:
     assert scenario_for(builtin_scenario("bellaire-4bus"), ForwardHeadwayPolicy()).startup.virtual_hold_s == 0
 
 
+def test_a_held_bus_boards_nobody_new_when_told() -> None:
+    """board_during_hold=false: the door closes at the first ready second and riders who come wait."""
+    def boarded_during_holds(board_during_hold: bool) -> tuple[int, int, RunResult]:
+        policy = ForwardHeadwayPolicy(gain=0.4, slack_s=30, measure_at="ready", board_during_hold=board_during_hold)
+        sc = scenario_for(corridor_scenario(stops=6, hours=1.5, noise=False), policy)
+        assert sc.operations.close_doors_when_ready is (not board_during_hold)
+        result = simulate(policy, BuiltinPlant(sc), seed=3, record_timing=False)
+        pax = result.tables["passengers"].dropna(subset=["board_s"])
+        ready = {(bus, stop): r for bus, stop, r, d in policy.holds if d > 0}  # one trip a bus on the corridor
+        after = before = 0
+        for row in pax.itertuples():
+            r = ready.get((int(row.bus), int(row.stop)))
+            if r is None:
+                continue
+            if row.board_s > r + 1:  # boarded in a second after the ready second r (board_s is that second + 1)
+                after += 1
+            else:
+                before += 1
+        return before, after, result
+
+    before_open, after_open, open_run = boarded_during_holds(True)
+    before_closed, after_closed, closed_run = boarded_during_holds(False)
+    assert after_open > 0  # held buses board riders who come during the hold
+    assert after_closed == 0 and before_closed > 0  # with the door closed nobody boards after the ready second
+    assert closed_run.summary["service"]["route"]["mean_wait_s"] > open_run.summary["service"]["route"][
+        "mean_wait_s"]
+
+
+def test_closed_doors_change_nothing_for_a_bus_that_leaves_when_ready() -> None:
+    """No control leaves at the first ready second, so closing the door then changes no table."""
+    base = corridor_scenario(stops=5, hours=1.0)
+    data = base.model_dump()
+    data["operations"]["close_doors_when_ready"] = True
+    closed = Scenario.from_dict(data, source="corridor")
+    runs = [simulate(NoControlPolicy(), BuiltinPlant(sc), seed=2, record_timing=False) for sc in (base, closed)]
+    for name in ("departures", "stops"):
+        if name in runs[0].tables:
+            pd.testing.assert_frame_equal(runs[0].tables[name], runs[1].tables[name])
+
+
 def short_corridor(virtual_hold_s: float) -> Scenario:
     return corridor_scenario(stops=10, hours=3.0, virtual_hold_s=virtual_hold_s)
 

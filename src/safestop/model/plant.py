@@ -59,8 +59,8 @@ class BusState:
     """One bus. Mutable, but only :func:`advance` changes it; copy with :meth:`copy`."""
 
     __slots__ = (
-        "alight_credit", "arrival_s", "board_credit", "boardings", "index", "level", "mode", "onboard",
-        "onboard_to",
+        "alight_credit", "arrival_s", "board_credit", "boardings", "door_closed", "index", "level", "mode",
+        "onboard", "onboard_to",
         "ordinal", "position_m", "stop", "to_alight", "traffic_draw_mps", "traffic_mps", "visits",
     )
 
@@ -82,6 +82,8 @@ class BusState:
         # seconds of the boarding in progress (0: the door is free)
         self.board_credit: float = 0.0
         self.boardings: int = 0  # boardings per rider started: index of the next boarding-time draw
+        # operations.close_doors_when_ready: the bus was ready at its stop this visit and boards nobody more
+        self.door_closed: bool = False
         self.alight_credit: float = 0.0
         self.visits: int = 0  # arrivals at non-depot stops: index of the alighting draw
         # metres a second at level 1 on the segment the bus is on (or last ran): without segment
@@ -158,6 +160,8 @@ class PlantModel:
         self.schedule_mode = scenario.operations.mode == "schedule"
         self.extra_dwell = scenario.operations.extra_dwell_s
         self.max_hold = scenario.operations.max_hold_s
+        # a bus boards nobody more at a street stop once ready there (headway mode only)
+        self.close_doors = scenario.operations.close_doors_when_ready and scenario.operations.mode == "headway"
         self.max_late_dwell = scenario.operations.max_late_dwell_s
         self.period = scenario.demand.period_s
         self.a1, self.a2, self.a3 = scenario.cost.a1, scenario.cost.a2, scenario.cost.a3
@@ -275,7 +279,7 @@ class PlantModel:
         if sched is None:
             return (0,)  # parked after the last trip
         stop = bus.stop
-        done = rules.doors_done(bus.to_alight, state.queues[stop], bus.onboard, self.capacity)
+        done = bus.door_closed or rules.doors_done(bus.to_alight, state.queues[stop], bus.onboard, self.capacity)
         return rules.OPTIONS[rules.departure_option(
             state.t_s, bus.arrival_s, sched[0], sched[1], bus.to_alight, done, self.schedule_mode or stop == 0,
             self.extra_dwell, self.max_hold, self.max_late_dwell)]
@@ -353,6 +357,9 @@ def advance(
     if len(dwellers) > 1:
         dwellers.sort(key=lambda b: (b.arrival_s, b.index))
     for bus in dwellers:
+        if model.close_doors and bus.stop != 0 and not bus.door_closed and rules.doors_done(
+                bus.to_alight, state.queues[bus.stop], bus.onboard, model.capacity):
+            bus.door_closed = True  # ready at the start of this second: it boards nobody more here
         _serve(model, state, bus, exo, events)
     for bus, level in zip(state.buses, levels, strict=True):
         if bus.mode == DWELL and level == 1:
@@ -370,6 +377,7 @@ def advance(
                 bus.traffic_mps = min(max(base / g, model.link_min_mps), model.link_max_mps(bus.stop))
             bus.stop = (bus.stop + 1) % model.n_stops
             bus.board_credit = bus.alight_credit = 0.0
+            bus.door_closed = False
             bus.to_alight = 0  # riders a forced departure did not let off ride on (with od: retargeted above)
         if bus.mode == MOVE:
             bus.level = level
@@ -449,7 +457,8 @@ def _serve(model: PlantModel, state: PlantState, bus: BusState, exo: Exogenous, 
             if events is not None:
                 events.append(Alighted(bus.index, stop, state.t_s, n))
     queue = state.queues[stop]
-    can_board = 0 <= bus.ordinal < len(model._schedules[bus.index])  # a trip to run (not parked)
+    # a trip to run (not parked), and the door open (operations.close_doors_when_ready)
+    can_board = 0 <= bus.ordinal < len(model._schedules[bus.index]) and not bus.door_closed
     if model.board_time is None:
         n, bus.board_credit = rules.board_step(queue, model.capacity - bus.onboard, bus.board_credit,
                                                model.board_rate, can_board)

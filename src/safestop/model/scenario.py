@@ -477,7 +477,13 @@ class BoardingConfig(_Model):
 
 
 class OperationsConfig(_Model):
-    """How buses are dispatched from stops."""
+    """How buses are dispatched from stops.
+
+    ``close_doors_when_ready`` (headway mode only): at a street stop a bus closes its door at the first
+    second it is ready (riders off and nobody waiting, or full) and boards nobody more there, as the
+    EXACT testbed's holder does; a held bus then leaves riders who came during the hold to the next bus.
+    Off (the default) a held bus boards them.
+    """
 
     mode: Literal["schedule", "headway"] = "schedule"
     extra_dwell_s: int = Field(default=0, ge=0, le=86_400, description="an on-time bus may wait this long for a queue")
@@ -485,6 +491,10 @@ class OperationsConfig(_Model):
     max_late_dwell_s: int = Field(
         default=60, ge=0, le=86_400,
         description="a bus later than d + extra_dwell_s serves its doors up to this long (or its dwell)")
+    close_doors_when_ready: bool = Field(
+        default=False,
+        description="headway mode: a bus boards nobody more at a street stop once it is first ready there "
+                    "(riders off, nobody waiting): riders who come during a hold wait for the next bus")
 
 
 class StartupConfig(_Model):

@@ -65,7 +65,7 @@ def is_ready(model: PlantModel, state: PlantState, bus: BusState) -> bool:
     """Dwelling with every rider off and nobody waiting (or full): nothing keeps it at the stop."""
     if bus.mode != DWELL or bus.to_alight > 0:
         return False
-    return state.queues[bus.stop] == 0 or bus.onboard >= model.capacity
+    return bus.door_closed or state.queues[bus.stop] == 0 or bus.onboard >= model.capacity
 
 
 def _segment_m(model: PlantModel, stop: int) -> float:
@@ -204,15 +204,20 @@ class HoldingPolicy(NoControlPolicy):
     """
 
     def __init__(self, *, control_stops: str | list[int] | tuple[int, ...] = "all", cruise_level: float = 1.0,
-                 measure_at: str = "arrival", only_between_buses: bool = False) -> None:
+                 measure_at: str = "arrival", only_between_buses: bool = False,
+                 board_during_hold: bool = True) -> None:
         super().__init__(cruise_level=cruise_level)
         if measure_at not in ("arrival", "ready"):
             raise ConfigError(f"policy {self.name}: `measure_at` must be 'arrival' or 'ready', got {measure_at!r}")
         if not isinstance(only_between_buses, bool):
             raise ConfigError(f"policy {self.name}: `only_between_buses` must be true or false, "
                               f"got {only_between_buses!r}")
+        if not isinstance(board_during_hold, bool):
+            raise ConfigError(f"policy {self.name}: `board_during_hold` must be true or false, "
+                              f"got {board_during_hold!r}")
         self.measure_at = measure_at
         self.only_between_buses = only_between_buses
+        self.board_during_hold = board_during_hold
         self._control_spec = control_stops
         self.control_stops: tuple[int, ...] = ()
         self.holds: list[tuple[int, int, int, float]] = []  # (bus, stop, ready_s, hold_s), for inspection
@@ -241,6 +246,10 @@ class HoldingPolicy(NoControlPolicy):
         scenario that sets ``virtual_hold_s`` itself (above 0) keeps it.
         """
         adapted = super().adapt_scenario(scenario)
+        if not self.board_during_hold and not adapted.operations.close_doors_when_ready:
+            data = adapted.model_dump()
+            data["operations"]["close_doors_when_ready"] = True
+            adapted = Scenario.from_dict(data, source=adapted.name)
         su = adapted.startup
         hold = self.expected_hold_s()
         if su.arrivals != "after_virtual_bus" or su.virtual_hold_s > 0 or hold <= 0:
@@ -380,6 +389,8 @@ class HoldingPolicy(NoControlPolicy):
         out: dict[str, object] = {**super().describe(), "control_stops": self._describe_stops()}
         if self.only_between_buses:
             out["only_between_buses"] = True
+        if not self.board_during_hold:
+            out["board_during_hold"] = False
         return out
 
     def _describe_stops(self) -> object:
@@ -403,9 +414,10 @@ class ForwardHeadwayPolicy(HoldingPolicy):
         cruise_level: float = 1.0,
         measure_at: str = "arrival",
         only_between_buses: bool = False,
+        board_during_hold: bool = True,
     ) -> None:
         super().__init__(control_stops=control_stops, cruise_level=cruise_level, measure_at=measure_at,
-                         only_between_buses=only_between_buses)
+                         only_between_buses=only_between_buses, board_during_hold=board_during_hold)
         self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0)
         self.slack_s = _number(self.name, "slack_s", slack_s, low=0.0)
         self.target = None if target_headway_s is None else _number(
@@ -441,9 +453,10 @@ class TwoWayPolicy(HoldingPolicy):
         cruise_level: float = 1.0,
         measure_at: str = "arrival",
         only_between_buses: bool = False,
+        board_during_hold: bool = True,
     ) -> None:
         super().__init__(control_stops=control_stops, cruise_level=cruise_level, measure_at=measure_at,
-                         only_between_buses=only_between_buses)
+                         only_between_buses=only_between_buses, board_during_hold=board_during_hold)
         self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0)
         self.slack_s = _number(self.name, "slack_s", slack_s, low=0.0)
 
@@ -473,9 +486,10 @@ class SelfCoordinatingPolicy(HoldingPolicy):
         control_stops: str | list[int] | tuple[int, ...] = "all",
         cruise_level: float = 1.0,
         only_between_buses: bool = False,
+        board_during_hold: bool = True,
     ) -> None:
         super().__init__(control_stops=control_stops, cruise_level=cruise_level,
-                         only_between_buses=only_between_buses)
+                         only_between_buses=only_between_buses, board_during_hold=board_during_hold)
         self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0, high_open=True)
 
     def hold_s(self, state: PlantState, bus: BusState, forward_s: float | None) -> float:
@@ -506,9 +520,10 @@ class ScheduleHoldingPolicy(HoldingPolicy):
         measure_at: str = "ready",
         beta: float | None = None,
         only_between_buses: bool = False,
+        board_during_hold: bool = True,
     ) -> None:
         super().__init__(control_stops=control_stops, cruise_level=cruise_level, measure_at=measure_at,
-                         only_between_buses=only_between_buses)
+                         only_between_buses=only_between_buses, board_during_hold=board_during_hold)
         self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0)
         self.slack_s = _number(self.name, "slack_s", slack_s, low=0.0)
         self.beta = None if beta is None else _number(self.name, "beta", beta, low=0.0)
