@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -126,6 +127,23 @@ def test_the_table_holds_means_and_t_intervals(written: tuple[CompareResult, Pat
     assert len(long) == 3 * 3 * len(METRICS)
     reductions = result.reductions()
     assert reductions["policy"].tolist() == ["no-control", "forward-headway:gain=0.4:slack_s=15"]
+
+
+def test_a_policy_more_than_a_headway_off_its_timetable_is_warned_of(written: tuple[CompareResult, Path]) -> None:
+    """The report, compare.json and the command warn when a policy runs over a headway off its timetable."""
+    result, out = written
+    assert result.timetable_warnings() == []  # 900 s of bellaire-4bus: nobody drifts a headway
+    assert json.loads((out / "compare.json").read_text())["warnings"] == []
+    assert "lateness against the timetable, mean (s)" in result.table()["measure"].tolist()
+    label = "forward-headway:gain=0.4:slack_s=15"
+    drifted = []
+    for record in result.records:
+        summary = json.loads(json.dumps(record.summary))
+        if record.label == label:
+            summary["service"]["route"]["lateness_mean_s"] = 1.5 * result.scenario.headway
+        drifted.append(dataclasses.replace(record, summary=summary))
+    warnings = dataclasses.replace(result, records=drifted).timetable_warnings()
+    assert len(warnings) == 1 and warnings[0].startswith(f"{label} runs 219 s late against its timetable")
 
 
 def test_the_report_and_its_files(written: tuple[CompareResult, Path]) -> None:

@@ -100,6 +100,8 @@ def test_service_summary_by_hand(model: PlantModel) -> None:
     assert route["mean_wait_s"] == 8.75  # 20, 3, 5, 7 s
     assert route["excess_wait_s"] == pytest.approx(8.75 - route["swt_s"])
     assert route["on_time_share"] == pytest.approx(2 / 3) and route["late_share"] == 0.0
+    # departures 170, 180, 700 s against 170, 316, 755 s: 0, 136 s early and 55 s early
+    assert route["lateness_mean_s"] == pytest.approx((0 - 136 - 55) / 3) and route["lateness_max_s"] == 0.0
     assert route["holding_s"] == 171 and route["holding_per_visit_s"] == 57.0
     assert route["load_mean"] == pytest.approx(103 / 3) and route["load_max"] == 100
     assert route["left_behind"] == 5 and route["left_behind_departures"] == 5

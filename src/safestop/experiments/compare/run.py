@@ -166,6 +166,8 @@ METRICS: list[tuple[str, str, Callable[[dict[str, Any]], float | None]]] = [
     ("headway_cv_mean", "headway cv, mean over stops", _route("headway_cv_mean")),
     ("headway_cv_last", "headway cv, last stop", _route("headway_cv_last_stop")),
     ("bunching_events", "bunching events (headway < H/4)", _route("bunching_events")),
+    ("lateness_mean_s", "lateness against the timetable, mean (s)", _route("lateness_mean_s")),
+    ("lateness_max_s", "lateness against the timetable, max (s)", _route("lateness_max_s")),
     ("on_time_pct", "on-time departures, -1/+5 min (%)", _percent("on_time_share")),
     ("early_pct", "early departures, > 1 min (%)", _percent("early_share")),
     ("holding_s", "holding at street stops (s)", _route("holding_s")),
@@ -265,6 +267,24 @@ class CompareResult:
                 m, lo, hi = mean_ci(values) if values else (float("nan"),) * 3
                 rows.append((spec.label, key, m, lo, hi, len(values)))
         return pd.DataFrame(rows, columns=["policy", "metric", "mean", "ci_low", "ci_high", "runs"])
+
+    def timetable_warnings(self) -> list[str]:
+        """One sentence for each policy that runs more than a scheduled headway off its timetable on average.
+
+        A headway strategy need not keep the timetable, but one that drifts a headway or more from it
+        serves other times than the published ones (and its on-time share says little); the report
+        and the command say so beside its regularity.
+        """
+        stats = self.statistics().set_index(["metric", "policy"])
+        headway = float(self.scenario.headway)
+        out = []
+        for spec in self.specs:
+            m, _, _ = _row(stats, "lateness_mean_s", spec.label)
+            if m == m and abs(m) > headway:
+                way = "late" if m > 0 else "early"
+                out.append(f"{spec.label} runs {abs(m):,.0f} s {way} against its timetable on average, more than "
+                           f"a scheduled headway ({headway:g} s): its departures are not the published ones")
+        return out
 
     def table(self) -> pd.DataFrame:
         """Metrics down, policies across: ``mean [low, high]``."""
@@ -544,6 +564,8 @@ def write_report(result: CompareResult, folder: Path, *, command: str = "", dura
         rep.code(command)
     rep.heading("Means with 95% confidence intervals")
     rep.table("summary", result.table(), caption="mean [95% confidence interval] over the runs (Student t)")
+    for warning in result.timetable_warnings():
+        rep.text(f"Warning: {warning}.")
     if len(result.specs) > 1:
         rep.table("reductions", result.reductions(),
                   caption=f"reduction against {result.specs[0].label}, paired by seed (positive: better)")
@@ -559,9 +581,10 @@ def write_report(result: CompareResult, folder: Path, *, command: str = "", dura
     rep.heading("How the measures are defined")
     rep.text("Headways are the times between successive departures from a stop. AWT = sum h^2 / (2 sum h) is the "
              "mean wait of passengers arriving at random, SWT the same from the timetable's headways, EWT = AWT - "
-             "SWT. On time: departed between 1 min early and 5 min late. Holding: seconds a bus stayed after its "
-             "riders were off and nobody waited. Load: riders on board leaving a stop. Waits of passengers still "
-             "waiting at the end count as the wait so far. Every run's folder is under `runs/`.")
+             "SWT. Lateness: departure minus scheduled departure (late positive). On time: departed between "
+             "1 min early and 5 min late. Holding: seconds a bus stayed after its riders were off and nobody "
+             "waited. Load: riders on board leaving a stop. Waits of passengers still waiting at the end count "
+             "as the wait so far. Every run's folder is under `runs/`.")
     rep.table("runs", _per_run(result), caption="every run", floatfmt="{:.3f}")
     rep.write(folder)
     (folder / "scenario.toml").write_text(sc.to_toml(), encoding="utf-8")
@@ -578,6 +601,7 @@ def write_report(result: CompareResult, folder: Path, *, command: str = "", dura
                      "python": sys.version.split()[0]},
         "statistics": [{k: (None if isinstance(v, float) and v != v else v) for k, v in row.items()}
                        for row in stats.to_dict(orient="records")],
+        "warnings": result.timetable_warnings(),
     }), encoding="utf-8")
 
 
@@ -687,11 +711,14 @@ def run_cli(scenario: str, policies: str, runs: int, out: Path, duration_s: int 
     rows = []
     for spec in specs:
         cells = [spec.label]
-        for key in ("passenger_seconds", "never_picked_up", "mean_wait_s", "headway_cv_mean", "on_time_pct"):
+        for key in ("passenger_seconds", "never_picked_up", "mean_wait_s", "headway_cv_mean", "lateness_mean_s",
+                    "on_time_pct"):
             m, lo, hi = _row(stats, key, spec.label)
             cells.append("" if m != m else (f"{_fmt(m)} (no CI)" if lo != lo else f"{_fmt(m)} ± {_fmt((hi - lo) / 2)}"))
         rows.append(cells)
-    print_table(("policy", "passenger-seconds", "never picked up", "mean wait (s)", "headway cv", "on time (%)"), rows,
-                title=f"{sc.name}: means ± 95% half-intervals over {runs} run(s)")
+    print_table(("policy", "passenger-seconds", "never picked up", "mean wait (s)", "headway cv", "late (s)",
+                 "on time (%)"), rows, title=f"{sc.name}: means ± 95% half-intervals over {runs} run(s)")
+    for warning in result.timetable_warnings():
+        echo(f"warning: {warning}")
     echo(f"wrote {out}: report.html, report.md, tables/, figures/, runs/")
     return result
