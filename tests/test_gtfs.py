@@ -26,9 +26,11 @@ from safestop.errors import ConfigError, ScenarioError
 from safestop.gtfs.geometry import great_circle_m, project_onto_shape, stop_distances
 from safestop.gtfs.importer import Assumptions, GtfsError, GtfsImport, import_route, list_routes, load_feed
 from safestop.model.builtin import _bellaire, load_scenario
+from safestop.model.plant import PlantModel
 from safestop.model.scenario import Scenario, TripConfig
 from safestop.model.timetable import build_timetable
 from safestop.policies import make_policy
+from safestop.policies.holding import ForwardHeadwayPolicy, TwoWayPolicy, scenario_for
 from safestop.sim.simulator import BuiltinPlant, simulate
 
 FEEDS = Path(__file__).parent / "data" / "gtfs"
@@ -685,3 +687,57 @@ def test_import_sets_segment_speeds_from_the_scheduled_running_times(cairns: Gtf
     feed = write_feed(tmp_path / "uneven.zip", square_feed([("t1", "", "WK")], uneven))
     imp = import_route(feed, "9", date="2024-03-04")
     assert imp.scenario.route.segment_speeds_mps == pytest.approx([10.0, 10.0, 600 / 180, 600 / 180], abs=1e-3)
+
+
+# --- control points (issue 23) ---------------------------------------------------------------------
+def _back_to_back(layover_s: int) -> dict[str, list[tuple[str, str]]]:
+    """Two trips of one bus round the square, 21 min each, the second ``layover_s`` after the first ends."""
+    def clock(s: int) -> str:
+        return f"{s // 3600:02d}:{s % 3600 // 60:02d}:{s % 60:02d}"
+
+    out = {}
+    for trip, start in (("a", 8 * 3600), ("b", 8 * 3600 + 1260 + layover_s)):
+        offsets = [(0, 0), (300, 300), (600, 660), (960, 960), (1260, 1260)]
+        out[trip] = [(clock(start + x), clock(start + y)) for x, y in offsets]
+    return out
+
+
+def _with_timepoints(feed: dict[str, list[list[object]]], marks: Sequence[int]) -> dict[str, list[list[object]]]:
+    """The feed's stop_times with a timepoint column: ``marks`` for the stop times of each trip in order."""
+    rows = feed["stop_times.txt"]
+    feed["stop_times.txt"] = [[*rows[0], "timepoint"]] + [[*r, marks[(i % len(marks))]] for i, r in enumerate(rows[1:])]
+    return feed
+
+
+def test_an_import_holds_at_a_few_stated_stops_with_the_recovery_time_as_slack(tmp_path: Path) -> None:
+    """No timepoints in the feed: the holding strategies hold at a few stops spread out, slack from the layover."""
+    trips = [("a", "", "WK"), ("b", "", "WK")]
+    imp = import_route(write_feed(tmp_path / "sq.zip", square_feed(trips, _back_to_back(90))), "9", date="2024-03-04")
+    ops = imp.scenario.operations
+    assert [t.bus for t in imp.scenario.timetable.trips or []] == [0, 0]  # one bus runs both trips
+    assert ops.control_stops == [1, 2, 3]  # the square has three street stops, fewer than FEW_STOPS
+    assert ops.control_slack_s == 30.0  # 90 s of recovery over 3 control points
+    note = next(n for n in imp.notes if n.startswith("holding strategies hold at"))
+    assert "the feed marks no timepoints" in note and "90 s" in note
+    policy = ForwardHeadwayPolicy()
+    policy.reset(PlantModel(scenario_for(imp.scenario, policy)))
+    assert (policy.control_stops, policy.slack_s) == ((1, 2, 3), 30.0)
+    told = ForwardHeadwayPolicy(control_stops="all", slack_s=5)
+    told.reset(PlantModel(scenario_for(imp.scenario, told)))
+    assert (told.control_stops, told.slack_s) == ((1, 2, 3), 5.0)
+
+
+def test_an_import_holds_at_the_feeds_timepoints(tmp_path: Path) -> None:
+    trips = [("a", "", "WK"), ("b", "", "WK")]
+    feed = _with_timepoints(square_feed(trips, _back_to_back(90)), [1, 0, 1, 0, 1])  # A, C exact; B, D not
+    imp = import_route(write_feed(tmp_path / "tp.zip", feed), "9", date="2024-03-04")
+    assert imp.scenario.operations.control_stops == [2]  # C, the one street timepoint
+    assert imp.scenario.operations.control_slack_s == 60.0  # 90 s over one point, capped at a minute
+    assert any("the feed's 1 timepoints" in n for n in imp.notes)
+    policy = TwoWayPolicy()
+    policy.reset(PlantModel(scenario_for(imp.scenario, policy)))
+    assert (policy.control_stops, policy.slack_s) == ((2,), 60.0)
+    # every stop exact (no 0 anywhere): no timepoints told apart, the few stated stops instead
+    all_exact = _with_timepoints(square_feed(trips, _back_to_back(0)), [1, 1, 1, 1, 1])
+    imp = import_route(write_feed(tmp_path / "ex.zip", all_exact), "9", date="2024-03-04")
+    assert imp.scenario.operations.control_stops == [1, 2, 3] and imp.scenario.operations.control_slack_s == 0.0

@@ -116,6 +116,8 @@ class TripTimes:
     """stop_times.txt's stop_sequence of each stop time, for messages that name a stop time."""
     template_id: str = ""
     """For a trip expanded from frequencies.txt, the trip_id of its template trip."""
+    timepoint: NDArrayF | None = None
+    """stop_times.txt's timepoint of each stop time (1 exact, 0 approximate, NaN blank), None without the column."""
 
     @property
     def start_s(self) -> float:
@@ -234,6 +236,7 @@ class Feed:
                 dist_traveled=cols["shape_dist_traveled"][a:b] if "shape_dist_traveled" in cols else None,
                 stop_sequence=tuple(cols["stop_sequence"][a:b]),
                 template_id=self._template_of(trip_id),
+                timepoint=cols["timepoint"][a:b] if "timepoint" in cols else None,
             )
             pat = groups.setdefault(stops, Pattern(route_id, stops, served))
             pat.trips.append(trip)
@@ -288,6 +291,8 @@ class Feed:
                 "departure_s": departure,
                 "stop_sequence": st["stop_sequence"].astype(str).to_numpy(dtype=object),
             }
+            if "timepoint" in st:
+                cols["timepoint"] = pd.to_numeric(st["timepoint"], errors="coerce").to_numpy(float, na_value=np.nan)
             if "shape_dist_traveled" in st:
                 sdt = pd.to_numeric(st["shape_dist_traveled"], errors="coerce")
                 cols["shape_dist_traveled"] = sdt.to_numpy(float, na_value=np.nan)

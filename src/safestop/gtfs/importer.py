@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from safestop.errors import ConfigError
+from safestop.gtfs.control import control_points
 from safestop.gtfs.demand import DemandTable, read_demand_csv
 from safestop.gtfs.feed import (
     DEFAULT_LOOP_DISTANCE_M,
@@ -250,6 +251,11 @@ def import_route(
     data, more_notes, warnings = scenario_data(fd, route_id, label, day, pat, kept, positions, dist, trips, times,
                                                origin, buses, trip_bus, a, table)
     notes += more_notes
+    control, slack, control_note = control_points(trips[0], kept, times, trip_bus)
+    operations = data["operations"]
+    assert isinstance(operations, dict)
+    operations.update(control_stops=control, control_slack_s=slack)
+    notes.append(control_note)
     scenario = Scenario.from_dict(data, source=f"{fd.source.name} route {route}")
     kept_set = set(kept)
     skipped = tuple(f"{fd.stop_name(s)} ({s})" for k, s in enumerate(pat.stop_ids[:-1]) if k not in kept_set)

@@ -483,6 +483,10 @@ class OperationsConfig(_Model):
     second it is ready (riders off and nobody waiting, or full) and boards nobody more there, as the
     EXACT testbed's holder does; a held bus then leaves riders who came during the hold to the next bus.
     Off (the default) a held bus boards them.
+
+    ``control_stops`` and ``control_slack_s`` are where the holding strategies hold and the slack they
+    add there when their own ``control_stops`` is ``auto`` and ``slack_s`` is not given: an imported
+    route's control points (its timepoints) and its recovery time shared among them (docs/gtfs.md).
     """
 
     mode: Literal["schedule", "headway"] = "schedule"
@@ -491,6 +495,14 @@ class OperationsConfig(_Model):
     max_late_dwell_s: int = Field(
         default=60, ge=0, le=86_400,
         description="a bus later than d + extra_dwell_s serves its doors up to this long (or its dwell)")
+    control_stops: list[Annotated[int, Field(ge=1, le=MAX_STOPS)]] | None = Field(
+        default=None, max_length=MAX_STOPS,
+        description="the street stops holding strategies hold at unless told otherwise (an imported route's "
+                    "control points; default: every street stop)")
+    control_slack_s: float | None = Field(
+        default=None, ge=0.0, le=86_400.0,
+        description="the slack holding strategies add at a control stop unless told otherwise (an imported "
+                    "route's recovery time over its control points)")
     close_doors_when_ready: bool = Field(
         default=False,
         description="headway mode: a bus boards nobody more at a street stop once it is first ready there "

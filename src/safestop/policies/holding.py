@@ -187,8 +187,11 @@ class NoControlPolicy(Policy):
 class HoldingPolicy(NoControlPolicy):
     """A holding rule at control stops: the hold is computed once, when the bus is first ready there.
 
-    Subclasses define :meth:`hold_s`. ``control_stops`` is ``"all"`` (every street stop), a list of
-    stop indices, or indices joined by ``+`` (``"1+3"``), as the command line writes them.
+    Subclasses define :meth:`hold_s`. ``control_stops`` is ``"auto"`` (the default: the scenario's
+    control points, ``operations.control_stops``, else every street stop), ``"all"`` (every street
+    stop), a list of stop indices, or indices joined by ``+`` (``"1+3"``), as the command line writes
+    them. A rule with a slack takes the scenario's ``operations.control_slack_s`` when ``slack_s`` is
+    not given (else its default).
     ``measure_at`` is the event the forward headway is measured between: ``"arrival"`` (the second
     each bus arrived at the stop) or ``"ready"`` (the second each was first ready to leave it).
     ``only_between_buses`` holds only a bus with a bus in service ahead of it and one behind it (the
@@ -203,7 +206,7 @@ class HoldingPolicy(NoControlPolicy):
     that bus's hold the group's first bus did not get, so a group of any size leaves spaced.
     """
 
-    def __init__(self, *, control_stops: str | list[int] | tuple[int, ...] = "all", cruise_level: float = 1.0,
+    def __init__(self, *, control_stops: str | list[int] | tuple[int, ...] = "auto", cruise_level: float = 1.0,
                  measure_at: str = "arrival", only_between_buses: bool = False,
                  board_during_hold: bool = True) -> None:
         super().__init__(cruise_level=cruise_level)
@@ -233,9 +236,18 @@ class HoldingPolicy(NoControlPolicy):
         self._release_at: dict[int, float] = {}
         self._virtual: tuple[list[float], list[float]] | None = None
 
+    default_slack_s = 0.0
+    """The slack of a rule that has one, when neither the policy nor the scenario gives one."""
+
     def expected_hold_s(self) -> float:
         """The mean hold the rule gives a bus at a control stop in steady state (its virtual bus holds it)."""
         return 0.0
+
+    def resolve_slack(self, scenario: Scenario) -> None:
+        """Take the scenario's ``operations.control_slack_s`` as the slack if the policy was given none."""
+        if getattr(self, "_slack_given", 0.0) is None:
+            given = scenario.operations.control_slack_s
+            self.slack_s = self.default_slack_s if given is None else float(given)
 
     def adapt_scenario(self, scenario: Scenario) -> Scenario:
         """The scenario in headway mode; with a virtual-bus start its virtual bus holds as this rule's buses.
@@ -246,6 +258,7 @@ class HoldingPolicy(NoControlPolicy):
         scenario that sets ``virtual_hold_s`` itself (above 0) keeps it.
         """
         adapted = super().adapt_scenario(scenario)
+        self.resolve_slack(adapted)
         if not self.board_during_hold and not adapted.operations.close_doors_when_ready:
             data = adapted.model_dump()
             data["operations"]["close_doors_when_ready"] = True
@@ -254,7 +267,7 @@ class HoldingPolicy(NoControlPolicy):
         hold = self.expected_hold_s()
         if su.arrivals != "after_virtual_bus" or su.virtual_hold_s > 0 or hold <= 0:
             return adapted
-        stops = _parse_stops(self.name, self._control_spec, adapted.n_stops)
+        stops = _parse_stops(self.name, self._control_spec, adapted.n_stops, adapted.operations.control_stops)
         data = adapted.model_dump()
         data["startup"]["virtual_hold_s"] = hold
         data["startup"]["virtual_hold_stops"] = None if len(stops) == adapted.n_stops - 1 else list(stops)
@@ -262,7 +275,9 @@ class HoldingPolicy(NoControlPolicy):
 
     def reset(self, model: PlantModel) -> None:
         super().reset(model)
-        self.control_stops = _parse_stops(self.name, self._control_spec, model.n_stops)
+        self.control_stops = _parse_stops(self.name, self._control_spec, model.n_stops,
+                                          model.scenario.operations.control_stops)
+        self.resolve_slack(model.scenario)
         self.holds = []
         self._seen = {}
         self._last_arrival = {}
@@ -404,13 +419,14 @@ class ForwardHeadwayPolicy(HoldingPolicy):
     """Forward-headway holding (Daganzo 2009): hold max(0, slack + gain (H - forward headway))."""
 
     name = "forward-headway"
+    default_slack_s = 20.0
 
     def __init__(
         self,
         gain: float = 0.5,
-        slack_s: float = 20.0,
+        slack_s: float | None = None,
         target_headway_s: float | None = None,
-        control_stops: str | list[int] | tuple[int, ...] = "all",
+        control_stops: str | list[int] | tuple[int, ...] = "auto",
         cruise_level: float = 1.0,
         measure_at: str = "arrival",
         only_between_buses: bool = False,
@@ -419,7 +435,8 @@ class ForwardHeadwayPolicy(HoldingPolicy):
         super().__init__(control_stops=control_stops, cruise_level=cruise_level, measure_at=measure_at,
                          only_between_buses=only_between_buses, board_during_hold=board_during_hold)
         self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0)
-        self.slack_s = _number(self.name, "slack_s", slack_s, low=0.0)
+        self._slack_given = None if slack_s is None else _number(self.name, "slack_s", slack_s, low=0.0)
+        self.slack_s = self.default_slack_s if self._slack_given is None else self._slack_given
         self.target = None if target_headway_s is None else _number(
             self.name, "target_headway_s", target_headway_s, low=0.0, low_open=True)
 
@@ -444,12 +461,13 @@ class TwoWayPolicy(HoldingPolicy):
     """Two-way holding (backward-forward): hold max(0, slack + gain (backward - forward headway))."""
 
     name = "two-way"
+    default_slack_s = 10.0
 
     def __init__(
         self,
         gain: float = 0.5,
-        slack_s: float = 10.0,
-        control_stops: str | list[int] | tuple[int, ...] = "all",
+        slack_s: float | None = None,
+        control_stops: str | list[int] | tuple[int, ...] = "auto",
         cruise_level: float = 1.0,
         measure_at: str = "arrival",
         only_between_buses: bool = False,
@@ -458,7 +476,8 @@ class TwoWayPolicy(HoldingPolicy):
         super().__init__(control_stops=control_stops, cruise_level=cruise_level, measure_at=measure_at,
                          only_between_buses=only_between_buses, board_during_hold=board_during_hold)
         self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0)
-        self.slack_s = _number(self.name, "slack_s", slack_s, low=0.0)
+        self._slack_given = None if slack_s is None else _number(self.name, "slack_s", slack_s, low=0.0)
+        self.slack_s = self.default_slack_s if self._slack_given is None else self._slack_given
 
     def expected_hold_s(self) -> float:
         """The slack: the backward and forward headways have equal means."""
@@ -483,7 +502,7 @@ class SelfCoordinatingPolicy(HoldingPolicy):
     def __init__(
         self,
         gain: float = 0.3,
-        control_stops: str | list[int] | tuple[int, ...] = "all",
+        control_stops: str | list[int] | tuple[int, ...] = "auto",
         cruise_level: float = 1.0,
         only_between_buses: bool = False,
         board_during_hold: bool = True,
@@ -510,12 +529,13 @@ class ScheduleHoldingPolicy(HoldingPolicy):
     """
 
     name = "schedule-holding"
+    default_slack_s = 20.0
 
     def __init__(
         self,
         gain: float = 0.2,
-        slack_s: float = 20.0,
-        control_stops: str | list[int] | tuple[int, ...] = "all",
+        slack_s: float | None = None,
+        control_stops: str | list[int] | tuple[int, ...] = "auto",
         cruise_level: float = 1.0,
         measure_at: str = "ready",
         beta: float | None = None,
@@ -525,7 +545,8 @@ class ScheduleHoldingPolicy(HoldingPolicy):
         super().__init__(control_stops=control_stops, cruise_level=cruise_level, measure_at=measure_at,
                          only_between_buses=only_between_buses, board_during_hold=board_during_hold)
         self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0)
-        self.slack_s = _number(self.name, "slack_s", slack_s, low=0.0)
+        self._slack_given = None if slack_s is None else _number(self.name, "slack_s", slack_s, low=0.0)
+        self.slack_s = self.default_slack_s if self._slack_given is None else self._slack_given
         self.beta = None if beta is None else _number(self.name, "beta", beta, low=0.0)
         self._arrival_dev: dict[int, float] = {}  # per stop: the arrival deviation of the last bus there
         self._leader_dev: dict[int, float] = {}  # per bus: that of the bus before it at its stop
@@ -617,8 +638,15 @@ def _number(policy: str, field: str, value: object, *, low: float | None = None,
     return x
 
 
-def _parse_stops(policy: str, spec: object, n_stops: int) -> tuple[int, ...]:
-    """Control stops from ``"all"``, ``"1+3"``, an int or a list of ints; street stops only."""
+def _parse_stops(policy: str, spec: object, n_stops: int, scenario_stops: list[int] | None = None) -> tuple[int, ...]:
+    """Control stops from ``"auto"``, ``"all"``, ``"1+3"``, an int or a list of ints; street stops only.
+
+    ``"auto"`` is the scenario's control points (``operations.control_stops``), else every street stop.
+    """
+    if spec == "auto":
+        if scenario_stops is None:
+            return tuple(range(1, n_stops))
+        spec = list(scenario_stops)
     if spec == "all":
         return tuple(range(1, n_stops))
     if isinstance(spec, str):
@@ -635,7 +663,7 @@ def _parse_stops(policy: str, spec: object, n_stops: int) -> tuple[int, ...]:
             value = int(item) if isinstance(item, str) else operator.index(item)
         except (TypeError, ValueError):
             raise ConfigError(
-                f"policy {policy}: `control_stops` must be 'all' or stop numbers joined by '+', got {spec!r}"
+                f"policy {policy}: `control_stops` must be 'auto', 'all' or stop numbers joined by '+', got {spec!r}"
             ) from None
         if not 1 <= value < n_stops:
             raise ConfigError(
