@@ -425,11 +425,40 @@ def test_forward_headway_mean_hold_is_the_slack(gain: float, measure_at: str) ->
     policy = ForwardHeadwayPolicy(gain=gain, slack_s=30, measure_at=measure_at)
     sc = scenario_for(short_corridor(30.0), policy)
     model = PlantModel(sc)
-    simulate(policy, BuiltinPlant(sc), seed=1, record_timing=False)
+    result = simulate(policy, BuiltinPlant(sc), seed=1, record_timing=False)
     keep = measured_trips(model)
     holds = [d for bus, _, _, d in policy.holds if keep[model.timetable.trip_of(bus, 0)]]
     assert len(holds) > 100
     assert np.mean(holds) == pytest.approx(30.0, rel=0.10)
+    # the short form of issue 23's check on corridor-35: regular at every stop, no convoy
+    assert max(s["headway_cv"] for s in result.summary["service"]["stops"][1:]) < 0.2
+
+
+def corridor_35_runs(name: str, params: dict[str, object], seeds: range) -> tuple[np.ndarray, list[float]]:
+    """Per seed the departure-headway cv at stops 1-35 of corridor-35 as shipped, and the mean hold a visit."""
+    cvs, holds = [], []
+    for seed in seeds:
+        policy = make_policy(name, **params)
+        sc = scenario_for(builtin_scenario("corridor-35"), policy)
+        model = PlantModel(sc)
+        result = simulate(policy, BuiltinPlant(sc), seed=seed, record_timing=False)
+        cvs.append([s["headway_cv"] for s in result.summary["service"]["stops"][1:]])
+        keep = measured_trips(model)
+        mine = [d for bus, _, _, d in getattr(policy, "holds", []) if keep[model.timetable.trip_of(bus, 0)]]
+        holds.append(float(np.mean(mine)) if mine else 0.0)
+    return np.asarray(cvs, float), holds
+
+
+@pytest.mark.slow
+def test_corridor_35_as_shipped_matches_the_testbed() -> None:
+    """Issue 23's check, on four seeds (the twelve-seed table: benchmarks/bench_corridor.py)."""
+    cv, _ = corridor_35_runs("no-control", {}, range(4))
+    assert 0.12 <= cv[:, 3].mean() <= 0.2  # stop 4, the testbed's 0.12-0.2
+    assert cv[:, 34].mean() > 1.5  # stop 35: bunched
+    for gain in (0.4, 0.8):
+        cv, holds = corridor_35_runs("forward-headway", {"gain": gain, "slack_s": 30, "measure_at": "ready"}, range(4))
+        assert cv.mean(axis=0).max() < 0.2, gain  # every stop regular
+        assert 20 <= np.mean(holds) <= 35, gain
 
 
 def test_schedule_holding_keeps_a_share_of_the_arrival_lateness(model: PlantModel) -> None:
