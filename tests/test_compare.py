@@ -146,6 +146,30 @@ def test_a_policy_more_than_a_headway_off_its_timetable_is_warned_of(written: tu
     assert len(warnings) == 1 and warnings[0].startswith(f"{label} runs 219 s late against its timetable")
 
 
+def test_a_policy_that_waits_over_10_percent_more_is_explained(written: tuple[CompareResult, Path]) -> None:
+    """The report says whether a policy's extra wait goes with its holds or with the headway mode's lateness."""
+    result, _ = written
+    label = "forward-headway:gain=0.4:slack_s=15"
+
+    def shifted(wait_factor: float, late_s: float, hold_s: float) -> list[str]:
+        records = []
+        for record in result.records:
+            summary = json.loads(json.dumps(record.summary))
+            if record.label == label:
+                ref = [r for r in result.records if r.label == "baseline" and r.seed == record.seed][0]
+                route = summary["service"]["route"]
+                route["mean_wait_s"] = wait_factor * ref.summary["service"]["route"]["mean_wait_s"]
+                route["lateness_mean_s"], route["holding_per_visit_s"] = late_s, hold_s
+            records.append(dataclasses.replace(record, summary=summary))
+        return dataclasses.replace(result, records=records).wait_notes()
+
+    assert shifted(1.05, 500.0, 0.0) == []  # 5% more: nothing to explain
+    [note] = shifted(1.2, 500.0, 0.0)
+    assert note.startswith(f"{label} waits 20% more than baseline") and "headway mode" in note
+    [held] = shifted(1.2, 500.0, 200.0)  # 200 s at each of 3 street stops: the holds make it late
+    assert "its holds add up to most of that lateness" in held
+
+
 def test_the_report_and_its_files(written: tuple[CompareResult, Path]) -> None:
     result, out = written
     for name in ("report.html", "report.md", "compare.json", "scenario.toml", "tables/summary.csv",

@@ -286,6 +286,38 @@ class CompareResult:
                            f"a scheduled headway ({headway:g} s): its departures are not the published ones")
         return out
 
+    def wait_notes(self, over: float = 0.10) -> list[str]:
+        """Why a policy waits more than ``over`` above the first one: its lateness and its holds, side by side.
+
+        For every later policy whose riders' mean wait is more than ``over`` above the first policy's, one
+        sentence: the two waits, its mean lateness against the timetable and its mean hold a street-stop
+        visit, and which of the two the extra wait goes with: holds that add up to most of its lateness
+        make it late; holds that do not leave the lateness to the headway mode (a bus boards every rider
+        who waits and falls behind the timetable) rather than to the rule.
+        """
+        if len(self.specs) < 2:
+            return []
+        stats = self.statistics().set_index(["metric", "policy"])
+        first = self.specs[0].label
+        ref, _, _ = _row(stats, "mean_wait_s", first)
+        out = []
+        for spec in self.specs[1:]:
+            wait, _, _ = _row(stats, "mean_wait_s", spec.label)
+            if not (ref == ref and wait == wait and ref > 0 and wait > (1 + over) * ref):
+                continue
+            late, _, _ = _row(stats, "lateness_mean_s", spec.label)
+            per_visit = [r.summary["service"]["route"]["holding_per_visit_s"] for r in self.runs(spec.label)]
+            hold = float(np.mean([v for v in per_visit if v is not None])) if any(
+                v is not None for v in per_visit) else 0.0
+            held_loop = hold * (self.scenario.n_stops - 1)
+            cause = ("its holds add up to most of that lateness" if late == late and held_loop >= 0.5 * late
+                     else "its holds add up to little of that lateness: in headway mode its buses board every "
+                          "rider who waits and fall behind the timetable, which the first policy keeps")
+            out.append(f"{spec.label} waits {100 * (wait / ref - 1):.0f}% more than {first} ({wait:,.0f} s against "
+                       f"{ref:,.0f} s a rider); it runs {late:,.0f} s late against the timetable on average and "
+                       f"holds {hold:.1f} s a street-stop visit ({held_loop:,.0f} s a loop): {cause}")
+        return out
+
     def table(self) -> pd.DataFrame:
         """Metrics down, policies across: ``mean [low, high]``."""
         stats = self.statistics().set_index(["metric", "policy"])
@@ -566,6 +598,8 @@ def write_report(result: CompareResult, folder: Path, *, command: str = "", dura
     rep.table("summary", result.table(), caption="mean [95% confidence interval] over the runs (Student t)")
     for warning in result.timetable_warnings():
         rep.text(f"Warning: {warning}.")
+    for note in result.wait_notes():
+        rep.text(f"Note: {note}.")
     if len(result.specs) > 1:
         rep.table("reductions", result.reductions(),
                   caption=f"reduction against {result.specs[0].label}, paired by seed (positive: better)")
@@ -602,6 +636,7 @@ def write_report(result: CompareResult, folder: Path, *, command: str = "", dura
         "statistics": [{k: (None if isinstance(v, float) and v != v else v) for k, v in row.items()}
                        for row in stats.to_dict(orient="records")],
         "warnings": result.timetable_warnings(),
+        "notes": result.wait_notes(),
     }), encoding="utf-8")
 
 
@@ -720,5 +755,7 @@ def run_cli(scenario: str, policies: str, runs: int, out: Path, duration_s: int 
                  "on time (%)"), rows, title=f"{sc.name}: means ± 95% half-intervals over {runs} run(s)")
     for warning in result.timetable_warnings():
         echo(f"warning: {warning}")
+    for note in result.wait_notes():
+        echo(f"note: {note}")
     echo(f"wrote {out}: report.html, report.md, tables/, figures/, runs/")
     return result
