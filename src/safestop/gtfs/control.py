@@ -59,7 +59,8 @@ def control_points(first_trip: TripTimes, kept: list[int], times: list[TripSched
     recovery = float(np.median(layovers)) if layovers else 0.0
     slack = min(round(recovery / len(chosen), 1), MAX_SLACK_S) if chosen else 0.0
     source = (f"the median recovery time between a bus's trips, {recovery:g} s, over the {len(chosen)} control "
-              f"points, at most {MAX_SLACK_S:g} s" if layovers else "no bus runs a second trip, so the timetable has no recovery time")
+              f"points, at most {MAX_SLACK_S:g} s" if layovers
+              else "no bus runs a second trip, so the timetable has no recovery time")
     note = (f"holding strategies hold at {how}: stops {', '.join(map(str, chosen))}, {slack:g} s of slack at each "
             f"({source}); operations.control_stops and control_slack_s, which a policy's control_stops=all or "
             "slack_s=... overrides")
