@@ -29,7 +29,7 @@ LAYERS: list[tuple[str, ...]] = [
     ("safestop.gtfs",),
     ("safestop.experiments",),
     ("safestop.envs", "safestop.serve"),
-    ("safestop.cli",),
+    ("safestop.cli", "safestop.__main__"),  # python -m safestop runs the command line
 ]
 
 

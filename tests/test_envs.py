@@ -314,7 +314,7 @@ def test_the_env_takes_a_gtfs_import(gtfs_scenario):
 
 
 def test_bad_settings_are_one_line_config_errors():
-    with pytest.raises(ConfigError, match="bus must be a bus index from 0 to 3, got 4"):
+    with pytest.raises(ConfigError, match="`bus` must be a bus index from 0 to 3, got 4"):
         BusSpeedEnv("bellaire-4bus", bus=4)
     with pytest.raises(ConfigError, match="reward must be 'total' or 'bus'"):
         BusSpeedEnv("bellaire", reward="mine")  # type: ignore[arg-type]

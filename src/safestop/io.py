@@ -25,7 +25,7 @@ import os
 import re
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -317,7 +317,7 @@ def dumps_json(data: Any) -> str:
 MAX_INPUT_BYTES = 4 * 1024 * 1024  # a scenario or sweep file; the largest GTFS import is well under 1 MiB
 
 
-def read_input_file(path: Path | str, error: type[Exception] = ConfigError,
+def read_input_file(path: Path | str, error: Callable[[str], Exception] = ConfigError,
                     limit_bytes: int = MAX_INPUT_BYTES) -> str:
     """Read a UTF-8 input file (a byte-order mark is allowed), refusing what cannot be one.
 

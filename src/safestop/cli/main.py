@@ -244,14 +244,16 @@ def compare(
     arrivals: Arrivals = None,
 ) -> None:
     """Run several policies on the same seeds; write a report with 95% confidence intervals."""
-    from safestop.experiments.compare.run import run_cli
     from safestop.io import check_out
 
+    # the flags first: importing the experiment (numpy, pandas, matplotlib) takes seconds
     _runs(runs)
     check_out(out, "compare", overwrite=overwrite)
     draw = _figures(figures)
     look = None if horizon is None else parse_horizon(horizon)
     _check_duration(load_scenario(scenario), duration, allow_idle)
+    from safestop.experiments.compare.run import run_cli
+
     run_cli(scenario, policies, runs, out, duration, workers, seed, timing, draw, backend, traffic,
             horizon=look, overwrite=overwrite, warmup_s=warmup, arrivals=arrivals)
 
@@ -274,21 +276,26 @@ def reproduce(
     allow_idle: AllowIdle = False,
 ) -> None:
     """Reproduce the paper's experiment: every horizon and the baseline on common seeds, and its report."""
-    from safestop.experiments.reproduce.run import ReproduceConfig, parse_horizons, plan_tasks, run_command
     from safestop.io import check_out
-    from safestop.model.limits import check_run_fits
 
+    # the flags first: importing the experiment (numpy, pandas, matplotlib) takes seconds
     _runs(runs)
     check_out(out, "reproduce", overwrite=overwrite)
+    _figures(figures)
+    from safestop.experiments.reproduce.run import ReproduceConfig, parse_horizons, plan_tasks, run_command
+    from safestop.model.limits import check_run_fits
+
     config = ReproduceConfig(runs=runs, horizons=parse_horizons(horizons), duration_s=duration, workers=workers,
                              scenario=scenario, seed_base=seed, record_timing=timing, run_figures=_figures(figures),
                              sensitivity=sensitivity, backend=backend, traffic=traffic)
     sc = load_scenario(scenario)
     _check_duration(sc, duration, allow_idle)
     span = duration if duration is not None else sc.timetable.service_span_s
-    longest = max(plan_tasks(config, sc, span), key=lambda t: t.duration_s)
+    tasks = plan_tasks(config, sc, span)
+    longest = max(tasks, key=lambda t: t.duration_s)
+    # the runs held at once: one a worker, and never more workers than runs
     check_run_fits(longest.scenario, longest.duration_s, max(config.horizons),
-                   runs_at_once=min(workers or os.cpu_count() or 1, 64))
+                   runs_at_once=min(workers or os.cpu_count() or 1, len(tasks)))
     run_command(config, out, echo, overwrite=overwrite)
 
 
@@ -354,6 +361,7 @@ FLAGS = {
     "horizon_s": "--horizon", "horizons": "--horizons", "policy": "--policy", "policies": "--policies",
     "backend": "--backend", "traffic": "--traffic", "figures": "--figures", "scheduler": "--scheduler",
     "scenario": "--scenario", "warmup_s": "--warmup", "arrivals": "--arrivals",
+    "loop_distance_m": "--loop-distance", "bus": "--bus",  # gtfs, rl evaluate
     # the run recipe's paths (runner.FieldError) for the settings a flag sets
     "policy.params.horizon_s": "--horizon", "policy.params": "--policy",
 }

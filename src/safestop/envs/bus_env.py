@@ -73,7 +73,7 @@ class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
             raise ConfigError(f"reward must be 'total' or 'bus', got {reward!r}")
         n_buses = self.config.scenario.timetable.buses
         if isinstance(bus, bool) or not isinstance(bus, int) or not 0 <= bus < n_buses:
-            raise ConfigError(f"bus must be a bus index from 0 to {n_buses - 1}, got {bus!r}")
+            raise ConfigError(f"must be a bus index from 0 to {n_buses - 1}, got {bus!r}", field="bus")
         self.bus = bus
         self.reward_kind = reward
         self._plant = self.config.make_plant()

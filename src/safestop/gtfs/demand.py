@@ -22,7 +22,9 @@ import numpy as np
 from scipy.stats import poisson
 
 from safestop.errors import ConfigError
+from safestop.io import read_input_file
 from safestop.model.distributions import CountDistribution
+from safestop.model.scenario import MAX_RATE_PER_H
 
 __all__ = [
     "DEFAULT_PEAK_LOAD_SHARE",
@@ -167,12 +169,14 @@ def read_demand_csv(path: Path | str) -> DemandTable:
     """
     src = Path(path)
     name = f"--demand {src.name}"
-    try:
-        text = src.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise ConfigError(f"{name}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{name}: cannot read it as UTF-8 text: {exc}") from None
+    if not src.exists() and not src.is_symlink():
+        raise ConfigError(f"{name}: no such file")
+
+    def refused(message: str) -> ConfigError:  # read_input_file's one line, the file named as everywhere here
+        return ConfigError(f"{name}{message.removeprefix(str(src))}")
+
+    # a FIFO or a device is refused before it is opened (reading a FIFO waits for ever), as scenario files are
+    text = read_input_file(src, refused)
     reader = csv.DictReader(io.StringIO(text))
     header = [c.strip() for c in reader.fieldnames or []]
     reader.fieldnames = header
@@ -203,6 +207,9 @@ def read_demand_csv(path: Path | str) -> DemandTable:
         if (stop, hour) in cells:
             raise ConfigError(f"{where}: stop {stop!r} hour {hour} is given twice")
         cells[stop, hour] = _number(row.get("boardings"), f"{where}: `boardings`")
+        if cells[stop, hour] > MAX_RATE_PER_H:
+            raise ConfigError(f"{where}: `boardings` must be at most {MAX_RATE_PER_H:g} riders in the hour (the "
+                              f"bound of a stop's rate, demand.rate_per_h), got {cells[stop, hour]:g}")
         if "alightings" in header:
             offs[stop] = offs.get(stop, 0.0) + _number(row.get("alightings"), f"{where}: `alightings`")
         if "alighting_share" in header:

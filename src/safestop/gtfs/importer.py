@@ -11,13 +11,14 @@ routes``. The field-by-field mapping is in ``docs/gtfs.md``.
 from __future__ import annotations
 
 import heapq
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from safestop.errors import ConfigError
+from safestop.errors import ConfigError, FieldError
 from safestop.gtfs.demand import DemandTable, read_demand_csv
 from safestop.gtfs.feed import (
     DEFAULT_LOOP_DISTANCE_M,
@@ -159,9 +160,17 @@ def parse_clock(text: str | None, flag: str) -> int | None:
     return int(m[1]) * 3600 + int(m[2]) * 60 + int(m[3] or 0)
 
 
+def check_loop_distance(loop_distance_m: float) -> None:
+    """Refuse a loop distance that is not a finite distance >= 0 (a :class:`FieldError` of ``loop_distance_m``)."""
+    if isinstance(loop_distance_m, bool) or not (isinstance(loop_distance_m, int | float) and loop_distance_m >= 0
+                                                 and math.isfinite(loop_distance_m)):
+        raise FieldError("loop_distance_m", f"must be a finite distance in metres >= 0, got {loop_distance_m}")
+
+
 def list_routes(feed: Feed, *, include_all: bool = False,
                 loop_distance_m: float = DEFAULT_LOOP_DISTANCE_M) -> list[RouteSummary]:
     """Every loop pattern of every route (and, with ``include_all``, why the other routes are not loops)."""
+    check_loop_distance(loop_distance_m)
     rows: list[RouteSummary] = []
     for route_id in feed.routes["route_id"].astype(str):
         pats = feed.patterns(route_id, loop_distance_m)
@@ -207,8 +216,7 @@ def import_route(
     table = demand if isinstance(demand, DemandTable) or demand is None else read_demand_csv(demand)
     if dist_units != "auto" and dist_units not in DIST_UNITS_M:
         raise ConfigError(f"--dist-units must be auto or one of {', '.join(DIST_UNITS_M)}, got {dist_units!r}")
-    if not loop_distance_m >= 0:
-        raise ConfigError(f"--loop-distance must be a distance in metres >= 0, got {loop_distance_m}")
+    check_loop_distance(loop_distance_m)
     t_from, t_until = parse_clock(start, "--start"), parse_clock(end, "--end")
     fd = feed if isinstance(feed, Feed) else load_feed(feed)
     route_id = fd.resolve_route(route)

@@ -56,9 +56,10 @@ MAX_BOARD_S = 3600  # seconds of one boarding (boarding.board_time_s)
 MAX_WEIGHT = 1e6  # cost weights
 MAX_NAME = 200  # characters of a name or label
 MAX_TEXT = 10_000  # characters of a description
+MAX_RATE_PER_H = 100_000.0  # passengers an hour at a stop (demand.rate_per_h, hourly_rates_per_h)
 
 _Time = Annotated[int, Field(ge=0, le=MAX_TIME_S)]
-_Rate = Annotated[float, Field(le=100_000.0)]  # passengers an hour at a stop (demand.rate_per_h's bound)
+_Rate = Annotated[float, Field(le=MAX_RATE_PER_H)]  # passengers an hour at a stop (demand.rate_per_h's bound)
 _Name = Annotated[str, Field(min_length=1, max_length=MAX_NAME)]
 
 
@@ -235,7 +236,7 @@ class DemandConfig(_Model):
     values: list[Annotated[int, Field(le=MAX_COUNT)]] = Field(default_factory=lambda: [1, 2, 3, 4, 5],
                                                               max_length=MAX_LIST)
     cdf: list[float] = Field(default_factory=lambda: [0.14, 0.81, 0.97, 0.99, 1.0], max_length=MAX_LIST)
-    rate_per_h: float = Field(default=120.0, ge=0.0, le=100_000.0,
+    rate_per_h: float = Field(default=120.0, ge=0.0, le=MAX_RATE_PER_H,
                               description="poisson: mean passengers an hour a stop")
     scale: float = Field(default=1.0, ge=0.0, le=MAX_FACTOR, description="multiplies the demand of every stop")
     stop_scale: list[Annotated[float, Field(le=MAX_FACTOR)]] | None = Field(
@@ -754,6 +755,10 @@ def _check_od(od: list[list[float]]) -> None:
                 raise ValueError(
                     f"`alighting.od[{i}][{j}]` must be 0: a rider boarding at stop {i} alights downstream on its "
                     f"trip ({downstream}), got {x:g}")
+        if not math.isfinite(sum(row)):
+            raise ValueError(
+                f"`alighting.od[{i}]` must have a finite sum (its entries add up past the largest number): "
+                f"scale the row down, only its shares matter")
         if sum(row) <= 0.0:
             raise ValueError(
                 f"`alighting.od[{i}]` must have a positive sum: give the riders boarding at stop {i} a destination "

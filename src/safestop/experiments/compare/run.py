@@ -645,7 +645,7 @@ def run_cli(scenario: str, policies: str, runs: int, out: Path, duration_s: int 
         specs = with_horizon(specs, horizon)
     check_run_fits(sc, duration_s if duration_s is not None else sc.timetable.service_span_s,
                    horizon if isinstance(horizon, int) else MAX_HORIZON_S,
-                   runs_at_once=workers if workers is not None else (os.cpu_count() or 1))
+                   runs_at_once=min(workers if workers is not None else (os.cpu_count() or 1), runs * len(specs)))
     words = ["safestop", "compare", "--scenario", scenario, "--policies", policies, "--runs", str(runs),
              "--out", str(out)]
     if duration_s is not None:
