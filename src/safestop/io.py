@@ -6,9 +6,13 @@ The rules, the same for every command that writes a folder (``simulate``, ``comp
 * a new or empty folder is written;
 * a folder that holds anything but an earlier output of the same command is refused, and
   nothing is touched (a user's files are never replaced);
-* an earlier output of the same command is replaced only with ``overwrite`` (``--overwrite``);
-* ``.``, ``..``, the empty path, the working folder or one of its parents, a file, and a
-  read-only folder are refused;
+* an earlier output of the same command is replaced only with ``overwrite`` (``--overwrite``), and
+  never while it holds a file or folder the command did not write (the marker lists every file
+  it wrote with its sha256: an added one is the user's and is never deleted); an earlier output
+  whose files fail their checksums is named, with the damaged runs, when it is refused;
+* ``.``, ``..``, the empty path, the working folder or one of its parents, a file, a read-only
+  folder and a name too long for the file system (with the temporary's additions) are refused;
+* a full disk while writing is one error naming the output, and nothing half-written is left;
 * results are written under a temporary name beside the target and renamed into place when
   complete. The temporary's name holds the writer's process id, so the next run removes the
   temporaries of writers that died (a killed run) and never those of one still running.
@@ -20,12 +24,14 @@ files get the user's usual permissions (the umask), not the 700/600 of :mod:`tem
 
 from __future__ import annotations
 
+import errno
+import hashlib
 import json
 import os
 import re
 import shutil
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -40,6 +46,10 @@ __all__ = [
     "check_out",
     "check_out_file",
     "claim_folder",
+    "damaged_runs",
+    "disk_full",
+    "foreign_entries",
+    "listing",
     "MAX_INPUT_BYTES",
     "dumps_json",
     "make_public",
@@ -128,6 +138,107 @@ def _visible_entries(folder: Path) -> list[Path]:
     return list(folder.iterdir())
 
 
+# Bytes safestop adds to an output's name for what it writes beside it: .NAME.<pid>.<random>.tmp,
+# .NAME.old-<pid>, .NAME.resume (a process id has at most 7 digits on Linux).
+NAME_SPARE = 24
+# A write that fails for want of room: one line naming the output, not a traceback.
+_DISK_FULL = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
+
+
+def _check_name(target: Path) -> None:
+    """Refuse a name the file system cannot hold once the temporary's additions are made to it."""
+    try:
+        name_max = os.pathconf(target.parent if str(target.parent) else ".", "PC_NAME_MAX")
+    except (OSError, ValueError):
+        name_max = 255
+    size = len(os.fsencode(target.name))
+    if size > name_max - NAME_SPARE:
+        raise ConfigError(f": its name is {size} bytes long, more than the {name_max - NAME_SPARE} an output's name "
+                          f"may have (the file system allows {name_max}, and the temporary written beside it adds "
+                          f"up to {NAME_SPARE})", field="out")
+
+
+def disk_full(exc: BaseException, target: Path | str) -> ConfigError | None:
+    """The one-line error of a write into ``target`` that failed for want of room; None for any other error."""
+    if isinstance(exc, OSError) and exc.errno in _DISK_FULL:
+        # os.strerror: a library's OSError (pyarrow's) may carry its own long text for the same errno
+        return ConfigError(f": cannot write {target}: {os.strerror(exc.errno or 0)}; free some space and run it "
+                           "again", field="out")
+    return None
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def listing(folder: Path) -> tuple[dict[str, str], list[str]]:
+    """Every file under ``folder`` with its sha256, and every folder (relative POSIX paths; the marker left out)."""
+    files: dict[str, str] = {}
+    folders: list[str] = []
+    for root, dirs, names in os.walk(folder):
+        dirs.sort()
+        base = Path(root)
+        for d in dirs:
+            folders.append((base / d).relative_to(folder).as_posix())
+        for name in sorted(names):
+            rel = (base / name).relative_to(folder).as_posix()
+            if rel != MARKER:
+                files[rel] = _sha256(base / name)
+    return files, folders
+
+
+def foreign_entries(folder: Path, marker: dict[str, Any]) -> list[str] | None:
+    """What ``folder`` holds that the command did not write (its marker's list); None if the marker lists nothing."""
+    files, folders = marker.get("files"), marker.get("folders")
+    if not isinstance(files, dict) or not isinstance(folders, list):
+        return None
+    known = set(folders)
+    found: list[str] = []
+    for root, dirs, names in os.walk(folder):
+        base = Path(root)
+        for d in list(dirs):
+            rel = (base / d).relative_to(folder).as_posix()
+            if rel not in known or (base / d).is_symlink():
+                found.append(rel + "/")
+                dirs.remove(d)  # nothing under it is ours
+        for name in names:
+            rel = (base / name).relative_to(folder).as_posix()
+            if rel != MARKER and (rel not in files or (base / name).is_symlink()):
+                found.append(rel)
+    return sorted(found)
+
+
+def damaged_runs(folder: Path, marker: dict[str, Any]) -> list[str]:
+    """The files of an earlier output that fail the checksums of its marker, grouped by run folder (``runs/...``)."""
+    files = marker.get("files")
+    if not isinstance(files, dict):
+        return []
+    by_place: dict[str, list[str]] = {}
+    for rel, digest in sorted(files.items()):
+        path = folder / rel
+        try:
+            problem = None if _sha256(path) == digest else "does not match its checksum"
+        except FileNotFoundError:
+            problem = "is missing"
+        except OSError as exc:
+            problem = f"cannot be read ({exc.strerror})"
+        if problem is None:
+            continue
+        parent = Path(rel).parent.as_posix()
+        place = parent if rel.startswith("runs/") else ""
+        by_place.setdefault(place, []).append(f"{Path(rel).name if place else rel} {problem}")
+    return [f"{place}: {', '.join(what)}" if place else ", ".join(what) for place, what in by_place.items()]
+
+
+def _some(items: list[str], limit: int = 3) -> str:
+    shown = "; ".join(items[:limit])
+    return shown + (f"; and {len(items) - limit} more" if len(items) > limit else "")
+
+
 def check_out(target: Path | str, command: str, *, overwrite: bool = False, key: str | None = None,
               resume: bool = False) -> bool:
     """Refuse an output path that the rules above forbid; return whether it holds an earlier output.
@@ -140,10 +251,15 @@ def check_out(target: Path | str, command: str, *, overwrite: bool = False, key:
     target = Path(target)
     if raw.strip() == "" or target.name in ("", ".", ".."):
         raise ConfigError(f"must name a new folder, not {raw!r}", field="out")
+    _check_name(target)
     try:
-        resolved, here = target.resolve(), Path.cwd().resolve()
-    except OSError as exc:
-        raise ConfigError(f"cannot use {target}: {exc.strerror}", field="out") from None
+        return _check_existing(target, command, overwrite=overwrite, key=key, resume=resume)
+    except OSError as exc:  # a component too long, a loop of links, a folder that cannot be read
+        raise ConfigError(f": cannot use {target}: {exc.strerror}", field="out") from None
+
+
+def _check_existing(target: Path, command: str, *, overwrite: bool, key: str | None, resume: bool) -> bool:
+    resolved, here = target.resolve(), Path.cwd().resolve()
     if resolved == here or resolved in here.parents:
         raise ConfigError(f"{target} is the working folder or one of its parents; name a new folder", field="out")
     if target.is_symlink():
@@ -170,10 +286,30 @@ def check_out(target: Path | str, command: str, *, overwrite: bool = False, key:
             return True
         raise ConfigError(f"{target} holds another sweep ({marker.get('name', 'unnamed')}); choose another folder, "
                           "or add --overwrite to replace it", field="out")
-    if resume or overwrite:
+    if resume:  # a store filled over many runs (a sweep's): it keeps what it holds
         return True
+    _refuse_foreign(target, command, marker)
+    if overwrite:
+        return True
+    damaged = damaged_runs(target, marker)
+    if damaged:
+        raise ConfigError(f"{target} holds an earlier output of `safestop {command}` whose files fail their "
+                          f"checksums ({_some(damaged)}); add --overwrite to replace it", field="out")
     raise ConfigError(f"{target} holds an earlier output of `safestop {command}`; add --overwrite to replace it",
                       field="out")
+
+
+def _refuse_foreign(target: Path, command: str, marker: dict[str, Any]) -> None:
+    """Refuse an earlier output that holds what the command did not write: replacing it would delete it."""
+    foreign = foreign_entries(target, marker)
+    if foreign is None:
+        raise ConfigError(f"{target} holds an output of `safestop {command}` from an older safestop, which did not "
+                          "list the files it wrote, so files of yours in it cannot be told from its own; remove it "
+                          "yourself or choose another folder", field="out")
+    if foreign:
+        raise ConfigError(f"{target} holds an earlier output of `safestop {command}` and {len(foreign)} file(s) "
+                          f"safestop did not write ({_some(foreign)}); move them out or choose another folder, "
+                          "nothing in it was touched", field="out")
 
 
 def check_out_file(path: Path | str, command: str, first_line: str, *, overwrite: bool = False) -> None:
@@ -185,6 +321,14 @@ def check_out_file(path: Path | str, command: str, first_line: str, *, overwrite
     path = Path(path)
     if raw.strip() == "" or path.name in ("", ".", ".."):
         raise ConfigError(f"must name a file, not {raw!r}", field="out")
+    _check_name(path)
+    try:
+        _check_existing_file(path, command, first_line, overwrite=overwrite)
+    except OSError as exc:  # a component too long, a loop of links
+        raise ConfigError(f": cannot use {path}: {exc.strerror}", field="out") from None
+
+
+def _check_existing_file(path: Path, command: str, first_line: str, *, overwrite: bool) -> None:
     if path.is_dir():
         raise ConfigError(f"{path} is a folder; give a file name such as {path / 'route.toml'}", field="out")
     if not path.exists() and not path.is_symlink():
@@ -252,31 +396,46 @@ def atomic_dir(target: Path | str, command: str = "simulate", *, overwrite: bool
         raise ConfigError(f"cannot create {target}: {exc.strerror}", field="out") from None
     try:
         yield tmp
-        (tmp / MARKER).write_text(_marker_text(command, marker), encoding="utf-8")
+        files, folders = listing(tmp)  # what the command wrote: anything else found here later is the user's
+        (tmp / MARKER).write_text(_marker_text(command, {**(marker or {}), "files": files, "folders": folders}),
+                                  encoding="utf-8")
         make_public(tmp)
         old = None
         if target.exists():
+            earlier = read_marker(target)
+            if earlier is not None:  # files added to it while this command ran are the user's too
+                _refuse_foreign(target, command, earlier)
             old = parent / f".{target.name}.old-{os.getpid()}"
             target.rename(old)
         tmp.rename(target)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
+        full = disk_full(exc, target)
+        if full is not None:
+            raise full from None
         raise
 
 
-def claim_folder(root: Path | str, command: str, *, key: str, name: str, overwrite: bool = False) -> None:
+def claim_folder(root: Path | str, command: str, *, key: str, name: str, overwrite: bool = False,
+                 own: Collection[str] = ()) -> None:
     """Make ``root`` a store that commands fill over many runs (a sweep): one store, one ``key``.
 
     A new or empty folder is marked with ``key``; the store of the same key is reopened; the
-    store of another key is refused, or with ``overwrite`` emptied first. Everything else is
-    refused as :func:`check_out` does.
+    store of another key is refused, or with ``overwrite`` emptied first, unless it holds an entry
+    that is none of ``own`` (the names a store holds at its top): that is the user's, and nothing is
+    deleted. Everything else is refused as :func:`check_out` does.
     """
     root = Path(root)
     earlier = check_out(root, command, overwrite=overwrite, key=key, resume=True)
     marker = read_marker(root) if earlier else None
     if marker is not None and marker.get("key") not in (None, key):
+        foreign = sorted(p.name for p in _visible_entries(root) if p.name not in {*own, MARKER})
+        if foreign:
+            raise ConfigError(f"{root} holds another sweep ({marker.get('name', 'unnamed')}) and {len(foreign)} "
+                              f"file(s) safestop did not write ({_some(foreign)}); move them out or choose another "
+                              "folder, nothing in it was touched", field="out")
         # --overwrite on another sweep's store: move it aside whole, then delete it
         old = root.parent / f".{root.name}.old-{os.getpid()}"
         root.rename(old)

@@ -188,11 +188,12 @@ def simulate(
     """Run one policy on one scenario and write the run's folder."""
     from safestop.experiments.runner import RunSpec, run, validate
     from safestop.io import check_out
-    from safestop.model.limits import check_run_fits
+    from safestop.model.limits import check_run_fits, check_window
 
     check_out(out, "simulate", overwrite=overwrite)
     draw = _figures(figures) != "none"  # one run: it is the first and all
     sc = load_scenario(scenario)
+    check_window(sc, duration)  # as compare refuses it: a warm-up past the end leaves the measures nothing
     spec = RunSpec.of(sc, policy, _policy_params(policy, horizon), seed=seed, duration_s=duration, backend=backend,
                       traffic=traffic, record_timing=timing, figures=draw)
     validate(spec)  # a FieldError, worded with the flag by main() through FLAGS
@@ -290,6 +291,9 @@ def reproduce(
                              sensitivity=sensitivity, backend=backend, traffic=traffic)
     sc = load_scenario(scenario)
     _check_duration(sc, duration, allow_idle)
+    from safestop.model.limits import check_window
+
+    check_window(sc, duration)
     span = duration if duration is not None else sc.timetable.service_span_s
     tasks = plan_tasks(config, sc, span)
     longest = max(tasks, key=lambda t: t.duration_s)

@@ -34,7 +34,7 @@ from typing import IO, Any
 from safestop.errors import ConfigError
 from safestop.experiments.runner import file_checksums, verify_checksums
 
-__all__ = ["RESUME_SUFFIX", "ResumeStore", "partial_folder", "resume_folder", "run_key", "save_run"]
+__all__ = ["RESUME_SUFFIX", "ResumeStore", "partial_folder", "resume_folder", "resumed_line", "run_key", "save_run"]
 
 RESUME_SUFFIX = ".resume"
 _SUMS = "checksums.json"
@@ -63,6 +63,7 @@ class ResumeStore:
         self.kind = kind
         self.root = resume_folder(out)
         self._lock: IO[str] | None = None
+        self.damaged: dict[str, str] = {}  # the stored runs load() found damaged (and removed), and why
 
     def open(self) -> None:
         """Take the store for this process and remove what killed workers left half-written."""
@@ -70,22 +71,30 @@ class ResumeStore:
             self.root.mkdir(parents=True, exist_ok=True)
             lock = open(self.root / ".lock", "a+", encoding="utf-8")  # noqa: SIM115 - held until close()
         except OSError as exc:
-            raise ConfigError(f"--out: cannot write beside {self.out}: {exc.strerror}") from None
+            raise ConfigError(f": cannot write beside {self.out}: {exc.strerror}", field="out") from None
         try:
             # A POSIX record lock, not flock(): forked workers do not inherit it, so it ends with this
             # process even if a worker outlives it for a moment.
             fcntl.lockf(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             lock.close()
-            raise ConfigError(f"--out: {self.out} is being written by another running {self.kind}") from None
+            raise ConfigError(f": {self.out} is being written by another running {self.kind}", field="out") from None
         self._lock = lock
         for leftover in self.root.glob(".*"):
             if leftover.name != ".lock":
                 shutil.rmtree(leftover, ignore_errors=True)
 
     def close(self) -> None:
-        """Release the store."""
+        """Release the store, removing what a stopped run left half-written; a store of no finished run goes too.
+
+        The command's workers are stopped by then (:func:`safestop.experiments.runner.run_pool`).
+        """
         if self._lock is not None:
+            for leftover in self.root.glob(".*"):
+                if leftover.name != ".lock":
+                    shutil.rmtree(leftover, ignore_errors=True)
+            if not self.finished():
+                shutil.rmtree(self.root, ignore_errors=True)
             self._lock.close()
             self._lock = None
 
@@ -117,14 +126,23 @@ class ResumeStore:
             if problem is None:
                 with open(entry / _DIGEST, "rb") as fh:
                     return pickle.load(fh)  # noqa: S301 - our own file, checksummed
-        except (OSError, ValueError, pickle.UnpicklingError, EOFError):
-            pass
+        except (OSError, ValueError, pickle.UnpicklingError, EOFError) as exc:
+            problem = f"{_SUMS} or {_DIGEST} cannot be read ({type(exc).__name__})"
+        self.damaged[key] = problem
         shutil.rmtree(entry, ignore_errors=True)
         return None
 
     def link_into(self, key: str, folder: Path) -> None:
         """Put the stored run's folder at ``folder`` (hard links to the store's files, copies where links fail)."""
         shutil.copytree(self.root / key / "run", folder, copy_function=_link_or_copy)
+
+
+def resumed_line(kept: int, total: int, kind: str, store: ResumeStore) -> str:
+    """What a resumed command says: the runs it reuses, and the damaged stored runs it runs again."""
+    line = f"resuming: {kept} of {total} runs were finished by an interrupted {kind} (kept in {store.root})"
+    if store.damaged:
+        line += f"; {len(store.damaged)} stored run(s) failed their checksums and run again"
+    return line
 
 
 def save_run(store_root: Path, key: str, digest: Any, folder: Path) -> None:

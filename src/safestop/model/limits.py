@@ -4,7 +4,8 @@ Every number of a scenario has its own bound (:mod:`safestop.model.scenario`); w
 depends on several of them at once (the duration, the stops, the buses, the trips, the demand),
 so :func:`check_run_fits` estimates the run's memory from all of them and refuses a run that
 would not fit, with the estimate, before any array is made. :func:`check_service` refuses a
-duration that runs past the end of the last trip, when every bus stands parked, unless asked.
+duration that runs past the end of the last trip, when every bus stands parked, unless asked;
+:func:`check_window` a warm-up that leaves the measures nothing.
 """
 
 from __future__ import annotations
@@ -17,8 +18,8 @@ from safestop.errors import ConfigError
 if TYPE_CHECKING:
     from safestop.model.scenario import Scenario
 
-__all__ = ["MAX_DURATION_S", "available_memory_bytes", "check_run_fits", "check_service", "estimate_run_bytes",
-           "service_end_s"]
+__all__ = ["MAX_DURATION_S", "available_memory_bytes", "check_run_fits", "check_service", "check_window",
+           "estimate_run_bytes", "service_end_s"]
 
 MAX_DURATION_S = 7 * 86_400  # simulated seconds a run: a week
 
@@ -128,3 +129,15 @@ def check_service(scenario: Scenario, duration_s: int | None, *, allow_idle: boo
     if not allow_idle:
         raise ConfigError(idle, field="duration_s")
     return idle
+
+
+def check_window(scenario: Scenario, duration_s: int | None) -> None:
+    """Refuse a run that ends before the scenario's warm-up does: its measures would cover nothing.
+
+    The same reason ``compare`` gives for the scenario's own ``startup.warmup_s``.
+    """
+    warmup = scenario.startup.warmup_s
+    end = scenario.timetable.service_span_s if duration_s is None else duration_s
+    if warmup and warmup >= end:
+        raise ConfigError(f"the scenario's startup.warmup_s ({warmup} s) must be before the end of the run ({end} s), "
+                          "or the measures cover nothing")

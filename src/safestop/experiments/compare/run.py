@@ -28,7 +28,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from safestop.errors import ConfigError, FieldError
-from safestop.experiments.resume import ResumeStore, partial_folder, run_key, save_run
+from safestop.experiments.resume import ResumeStore, partial_folder, resumed_line, run_key, save_run
 from safestop.experiments.runner import RunOutput, RunSpec, adapt_scenario, run, run_pool, validate_all
 from safestop.io import atomic_dir, check_out, dumps_json
 from safestop.model.limits import MAX_DURATION_S
@@ -494,9 +494,8 @@ def _execute(scenario: Scenario, specs: list[PolicySpec], seeds: list[int], dura
             kept: RunRecord | None = store.load(_task_key(task))
             if kept is not None:
                 records[i] = kept
-        if records and echo is not None:
-            echo(f"resuming: {len(records)} of {len(tasks)} runs were finished by an interrupted comparison "
-                 f"(kept in {store.root})")
+        if (records or store.damaged) and echo is not None:
+            echo(resumed_line(len(records), len(tasks), "comparison", store))
     todo = [i for i in range(len(tasks)) if i not in records]
     done = len(records)
     hook = None if progress is None else (lambda n, _total: progress(done + n, len(tasks)))

@@ -370,8 +370,8 @@ def write_report(folder: Path, t: ReproduceTables, manifest: dict[str, Any]) -> 
     # what a reader came for first: the paper's claims against ours; how it ran and the caveats after it
     r.heading("The paper's claims, point by point")
     r.table("claims", _claims_table(t), "Each claim of the paper's Section IV against this run's tables.")
-    r.text(f"Made by `{manifest['command']}` in {manifest['wall_s']:.0f} s with {settings['workers']} worker "
-           "process(es).")
+    took = "" if manifest["wall_s"] is None else f" in {manifest['wall_s']:.0f} s"  # None: --no-timing
+    r.text(f"Made by `{manifest['command']}`{took} with {settings['workers']} worker process(es).")
 
     r.heading("What we find")
     if t.timing_recorded:

@@ -40,7 +40,7 @@ from safestop.experiments.reproduce.tables import (
 )
 from safestop.experiments.reproduce.tasks import RunTask
 from safestop.experiments.reproduce.timing import WARM_UP_S, CpuTimedPolicy, retime_slowest, warm_up
-from safestop.experiments.resume import ResumeStore, run_key
+from safestop.experiments.resume import ResumeStore, resumed_line, run_key
 from safestop.experiments.runner import ProgressHook, check_policy_params, run, run_pool, validate_all
 from safestop.io import atomic_dir, check_out, dumps_json
 from safestop.model.builtin import load_scenario
@@ -256,13 +256,18 @@ def _run_task(job: tuple[RunTask, str]) -> RunDigest:
 
 
 def _execute(tasks: list[RunTask], store: ResumeStore, workers: int, warm_horizon: int,
-             progress: ProgressHook | None) -> list[RunDigest]:
-    """Run every task the resume store lacks on ``workers`` processes; the digests in the tasks' order."""
+             progress: ProgressHook | None, echo: Callable[[str], None] | None = None) -> list[RunDigest]:
+    """Run every task the resume store lacks on ``workers`` processes; the digests in the tasks' order.
+
+    ``echo`` is told how many sound runs the store held (a damaged one is run again, and counted so).
+    """
     digests: dict[int, RunDigest] = {}
     for i, task in enumerate(tasks):
         kept: RunDigest | None = store.load(task_key(task))
         if kept is not None:
             digests[i] = kept
+    if (digests or store.damaged) and echo is not None:
+        echo(resumed_line(len(digests), len(tasks), "reproduction", store))
     todo = sorted((i for i in range(len(tasks)) if i not in digests), key=lambda i: -_cost_estimate(tasks[i]))
     if todo:
         resumed = len(digests)
@@ -301,20 +306,19 @@ def reproduce(config: ReproduceConfig, out: Path | str, *, progress: ProgressHoo
     store = ResumeStore(out)
     store.open()
     try:
-        kept = sum(1 for t in tasks if store.holds(task_key(t)))
-        if kept and echo is not None:
-            echo(f"resuming: {kept} of {len(tasks)} runs were finished by an interrupted reproduction "
-                 f"(kept in {store.root})")
         with atomic_dir(out, "reproduce", overwrite=overwrite) as tmp:
-            digests = _execute(tasks, store, workers, featured, progress)
+            digests = _execute(tasks, store, workers, featured, progress, echo)
             for task in tasks:
                 store.link_into(task_key(task), tmp / task.folder)
             fast = next((t.scenario for t in tasks if t.variant == FAST_VARIANT), None)
             long = next((t.scenario for t in tasks if t.variant == LONG_VARIANT), None)
             tables = build_tables(digests, scenario, fast, featured, duration, long)
+            load: tuple[float | None, float | None] = (load_before, _load_average())
             if config.record_timing:
                 tables.retimed = retime_slowest(tasks, digests)
-            load = (load_before, _load_average())
+            else:  # no times at all: the same settings write the same bytes (the times differ run to run)
+                tables.runs = tables.runs.drop(columns=["wall_s", "cpu_s"])
+                load = (None, None)
             run_wall_s = time.perf_counter() - started
             write_report(tmp, tables, _manifest(config, scenario, fast, duration, featured, workers, run_wall_s,
                                                 load, tasks))
@@ -364,7 +368,7 @@ def _manifest(config: ReproduceConfig, scenario: Scenario, fast: Scenario | None
         "seeds": config.seeds,
         "fast_boarding_rate_pps": None if fast is None else fast.boarding.board_rate_pps,
         "software": software_versions(),
-        "wall_s": round(wall_s, 1),
+        "wall_s": round(wall_s, 1) if config.record_timing else None,
         "load_average": {"before": load[0], "after": load[1], "cores": os.cpu_count()},
         "runs": [t.folder for t in tasks],
     }

@@ -35,6 +35,8 @@ from safestop.io import atomic_write_text, claim_folder, dumps_json, make_public
 __all__ = ["ResultStore"]
 
 _TMP_SUFFIX = ".tmp"
+# What a store holds at its top (the layout above, its lock, and the default `sweep report` folder)
+_OWN = ("sweep.toml", "base_scenario.toml", "plan.json", "runs", "failed", ".lock", "report")
 
 
 class ResultStore:
@@ -55,7 +57,8 @@ class ResultStore:
         (:func:`safestop.io.claim_folder`); another sweep's store is replaced only with ``overwrite``.
         """
         if sweep_hash is not None:
-            claim_folder(self.root, "sweep run", key=sweep_hash, name=str(plan.get("name", "")), overwrite=overwrite)
+            claim_folder(self.root, "sweep run", key=sweep_hash, name=str(plan.get("name", "")), overwrite=overwrite,
+                         own=_OWN)
         elif self.root.exists() and not self.root.is_dir():
             raise ConfigError("exists and is not a folder", field="out")
         try:
