@@ -6,6 +6,7 @@ folder before and after (nothing written, nothing of the user's deleted).
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
@@ -197,12 +198,57 @@ def small_disk(tmp_path: Path) -> Iterator[Path]:
         subprocess.run(["umount", str(disk)], capture_output=True, timeout=30)
 
 
-@pytest.mark.parametrize("argv", [SIMULATE, [*COMPARE[:-2], "--workers", "2"]], ids=["simulate", "compare"])
+FULL_DISK_CASES = [SIMULATE, [*COMPARE[:-2], "--workers", "2"]]
+
+
+@pytest.mark.parametrize("argv", FULL_DISK_CASES, ids=["simulate", "compare"])
 def test_a_full_disk_is_one_line_and_leaves_nothing_half_written(small_disk, capsys, argv, monkeypatch):
     monkeypatch.chdir(small_disk)
     refused(capsys, "--out: cannot write out: No space left on device; free some space and run it again",
             *argv, "--out", "out")
     assert snapshot(small_disk) == {}  # no output, no temporary, no half-written resume store
+
+
+@pytest.fixture
+def parquet_disk_fills(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A disk that fills up while the tables are written, simulated in this process (no root needed).
+
+    Every table of a run goes through ``pyarrow.parquet.write_table``. Here each process (the
+    command's and each forked worker's) has 16 KiB left for tables: a table that does not fit is
+    written as far as it fits and then fails as pyarrow fails on a full disk, an ``OSError`` with
+    errno ENOSPC and pyarrow's own text. The first tables of a run fit, so the disk fills up in the
+    middle of the run's folder, as the 48 KiB tmpfs of the case above does for real.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    real = pq.write_table
+    left = [16 * 1024]
+
+    def write_table(table: pa.Table, where: object, *args: object, **kwargs: object) -> None:
+        sink = pa.BufferOutputStream()
+        real(table, sink, *args, **kwargs)
+        data = sink.getvalue().to_pybytes()
+        fits = data[:left[0]]
+        if isinstance(where, (str, os.PathLike)):
+            with open(where, "wb") as fh:
+                fh.write(fits)
+        else:
+            where.write(fits)  # type: ignore[attr-defined]
+        left[0] -= len(fits)
+        if len(fits) < len(data):
+            raise OSError(errno.ENOSPC, "Error writing bytes to file. Detail: [errno 28] No space left on device")
+
+    monkeypatch.setattr(pq, "write_table", write_table)
+
+
+@pytest.mark.parametrize("argv", FULL_DISK_CASES, ids=["simulate", "compare"])
+def test_a_disk_that_fills_up_is_one_line_without_root(parquet_disk_fills, tmp_path, capsys, argv, monkeypatch):
+    # the same inputs as the tmpfs case, on any machine: ENOSPC simulated in-process (parquet_disk_fills)
+    monkeypatch.chdir(tmp_path)
+    refused(capsys, "--out: cannot write out: No space left on device; free some space and run it again",
+            *argv, "--out", "out")
+    assert snapshot(tmp_path) == {}  # no output, no temporary, no half-written resume store
 
 
 # --- flags --------------------------------------------------------------------------------------
@@ -213,12 +259,42 @@ def test_bus_names_its_flag(tmp_path, capsys):
     assert snapshot(tmp_path) == before
 
 
-def test_compare_counts_memory_for_no_more_workers_than_runs(tmp_path, capsys):
-    # 1000 workers asked, 2 runs to make: two runs at once, whatever the machine's memory
+def test_compare_counts_memory_for_no_more_workers_than_runs(tmp_path, capsys, monkeypatch):
+    # a machine with memory for two of these runs at once and not three
+    from safestop.model import limits
+    from safestop.model.rules import MAX_HORIZON_S
+
+    one = limits.estimate_run_bytes(load_scenario("bellaire"), 30, MAX_HORIZON_S)
+    monkeypatch.setattr(limits, "available_memory_bytes", lambda: int(2.5 * one))
+    # 1000 workers asked, 2 runs to make: two runs at once, which fit
     out = tmp_path / "out"
     code, printed, err = run(capsys, *COMPARE[:-2], "--workers", "1000", "--out", str(out))
     assert code == 0, err
     assert f"wrote {out}" in printed and len(pd.read_csv(out / "tables" / "runs.csv")) == 2
+    # 3 runs: three at once, which do not (and the line counts 3, not 1000)
+    before = snapshot(tmp_path)
+    code, printed, err = run(capsys, *COMPARE[:-2], "--runs", "3", "--workers", "1000", "--out",
+                             str(tmp_path / "three"))
+    assert (code, printed) == (2, "") and len(err.splitlines()) == 1, err
+    assert " x 3 runs at once (30 s x " in err and "use fewer workers" in err, err
+    assert snapshot(tmp_path) == before
+
+
+def test_reproduce_counts_memory_for_no_more_workers_than_runs(tmp_path, capsys, monkeypatch):
+    from safestop.experiments.reproduce.run import ReproduceConfig, plan_tasks
+    from safestop.model import limits
+
+    config = ReproduceConfig(runs=2, horizons=(5,), duration_s=30, workers=1000, sensitivity=False)
+    tasks = plan_tasks(config, load_scenario(config.scenario), 30)
+    longest = max(tasks, key=lambda t: t.duration_s)
+    one = limits.estimate_run_bytes(longest.scenario, longest.duration_s, 5)
+    monkeypatch.setattr(limits, "available_memory_bytes", lambda: int(1.5 * one))
+    before = snapshot(tmp_path)
+    code, printed, err = run(capsys, *REPRODUCE[:-4], "--workers", "1000", "--figures", "none", "--out",
+                             str(tmp_path / "out"))
+    assert (code, printed) == (2, "") and len(err.splitlines()) == 1, err
+    assert f" x {len(tasks)} runs at once (" in err and len(tasks) < 1000, err
+    assert snapshot(tmp_path) == before
 
 
 def test_compare_and_reproduce_check_their_flags_before_loading_anything():
