@@ -184,14 +184,14 @@ def small_disk(tmp_path: Path) -> Iterator[Path]:
     """A 48 KiB tmpfs: a disk that fills up while a run is written."""
     disk = tmp_path / "disk"
     disk.mkdir()
+    why = "the tmpfs needs root; test_a_disk_that_fills_up_is_one_line_without_root covers the case in-process"
     try:
         mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=48k", "tmpfs", str(disk)], capture_output=True,
                                  text=True, timeout=30)
     except (OSError, subprocess.TimeoutExpired) as exc:
-        pytest.skip(f"cannot mount a 48 KiB tmpfs on this machine ({exc}): the full-disk case needs root")
+        pytest.skip(f"cannot mount a 48 KiB tmpfs on this machine ({exc}): {why}")
     if mounted.returncode != 0:
-        pytest.skip(f"cannot mount a 48 KiB tmpfs on this machine ({mounted.stderr.strip()}): the full-disk case "
-                    "needs root")
+        pytest.skip(f"cannot mount a 48 KiB tmpfs on this machine ({mounted.stderr.strip()}): {why}")
     try:
         yield disk
     finally:
