@@ -158,16 +158,18 @@ def test_a_killed_compare_resumes_to_the_tables_of_an_uninterrupted_one(tmp_path
         pd.testing.assert_frame_equal(pd.read_parquet(twin), pd.read_parquet(run), check_exact=True, obj=str(twin))
 
 
-# Runs that cannot finish before the interrupt on any machine: a simulated day each (seconds of
-# work on the fastest machine), so the test does not race the machine's speed.
-A_DAY = ["--duration", "86400", "--allow-idle"]
+# Runs that cannot finish before the interrupt on any machine: a simulated week each (tens of
+# seconds of work on the fastest machine), so the test does not race the machine's speed. The
+# buses stand parked after the timetable's last trip, which the command warns about in one line.
+A_WEEK = ["--duration", "604800", "--allow-idle"]
+IDLE_WARNING = "safestop: warning: --duration 604800 s runs past the end of the last trip"
 
 
 @pytest.mark.parametrize("command", [
     ["reproduce", "--runs", "2", "--horizons", "4", "--no-timing", "--no-sensitivity", "--workers", "2",
-     "--figures", "none", *A_DAY],
+     "--figures", "none", *A_WEEK],
     ["compare", "--scenario", "bellaire", "--policies", "baseline,lookahead", "--runs", "4", "--workers", "2",
-     *A_DAY],
+     *A_WEEK],
 ])
 def test_ctrl_c_is_one_line_and_exit_130(tmp_path: Path, command: list[str]) -> None:
     proc = _start([*command, "--out", "out"], tmp_path)
@@ -181,7 +183,8 @@ def test_ctrl_c_is_one_line_and_exit_130(tmp_path: Path, command: list[str]) -> 
         assert "  runs: 0 of 4 done" in text  # said as soon as the workers started, before any run ended
     lines = [line for line in text.splitlines() if line.strip() and not line.startswith("  runs:")]
     assert proc.returncode == 130, text
-    assert len(lines) == 1 and lines[0].startswith("safestop: interrupted"), text
+    assert len(lines) == 2 and lines[0].startswith(IDLE_WARNING), text  # said before any run started
+    assert lines[1].startswith("safestop: interrupted"), text
     assert "Traceback" not in text
     assert _wait_for(lambda: not _living(workers), ORPHAN_LIMIT_S)
     assert _debris(tmp_path, "out") in ([], [".out.resume"])  # the output's temporary is gone at once
