@@ -145,6 +145,8 @@ def test_a_warmup_past_the_end_of_the_run_is_refused_by_simulate_as_by_compare(t
     refused(capsys, reason, *SIMULATE, "--scenario", str(path), "--out", str(tmp_path / "out"))
     refused(capsys, f"{reason}; shorten it with --warmup", "compare", "--scenario", str(path), "--duration", "120",
             "--runs", "2", "--policies", "baseline", "--out", str(tmp_path / "out"))
+    refused(capsys, reason, "reproduce", "--scenario", str(path), "--duration", "120", "--runs", "2",
+            "--out", str(tmp_path / "out"))
     assert snapshot(tmp_path) == before
 
 
