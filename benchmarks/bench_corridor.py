@@ -21,7 +21,8 @@ homogeneous corridor, 3 h, the buses dispatched from 3000 s to 9000 s; see docs/
 
 Run: ``python benchmarks/bench_corridor.py [--runs 12] [--workers 2] [--policies all|check]``.
 ``--policies check`` runs only no-control and forward-headway at gains 0.4 and 0.8 (the checks of
-issue 23); ``--stops N --hours H`` runs a shorter corridor.
+issue 23); ``--stops N --hours H`` runs a shorter corridor; ``--save FILE.csv`` keeps every finished
+run's row there and runs only the ones missing (on a busy machine the full set takes an hour).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from __future__ import annotations
 import argparse
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
 import numpy as np
@@ -96,14 +97,30 @@ def main() -> None:
     parser.add_argument("--stops", type=int, default=35)
     parser.add_argument("--hours", type=float, default=4.0)
     parser.add_argument("--policies", choices=("all", "check"), default="all")
+    parser.add_argument("--save", help="CSV file: each finished run's row is appended, and runs found there are "
+                                       "not run again (a long measurement survives a stop)")
     ns = parser.parse_args()
     chosen = [p for p in POLICIES if ns.policies == "all" or p[0] in CHECK]
     tasks = [(label, name, params, seed, ns.stops, ns.hours) for label, name, params in chosen
              for seed in range(ns.runs)]
-    print(f"load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    done = pd.read_csv(ns.save) if ns.save and os.path.exists(ns.save) else pd.DataFrame()
+    have = set(zip(done["policy"], done["seed"], strict=True)) if len(done) else set()
+    # seed by seed, so that a stopped measurement has every policy on its first seeds
+    todo = sorted((t for t in tasks if (t[0], t[3]) not in have), key=lambda t: t[3])
+    print(f"load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())}; "
+          f"{len(tasks) - len(todo)} runs from {ns.save}" if ns.save else
+          f"load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     start = time.perf_counter()
+    found = [done]
     with ProcessPoolExecutor(max_workers=ns.workers) as pool:
-        rows = pd.DataFrame(list(pool.map(run, tasks)))
+        futures = [pool.submit(run, t) for t in todo]
+        for future in as_completed(futures):
+            row = pd.DataFrame([future.result()])
+            found.append(row)
+            if ns.save:
+                row.to_csv(ns.save, mode="a", header=not os.path.exists(ns.save), index=False)
+    rows = pd.concat([f for f in found if len(f)], ignore_index=True)
+    rows = rows[[(p, s) in {(t[0], t[3]) for t in tasks} for p, s in zip(rows["policy"], rows["seed"], strict=True)]]
     print(f"corridor-{ns.stops}, {ns.hours:g} h, {ns.runs} runs per policy (seeds 0-{ns.runs - 1}), "
           f"{time.perf_counter() - start:.0f} s wall; load average at the end: "
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())}; mean ± 95% half-width over the runs")
