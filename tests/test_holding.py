@@ -8,7 +8,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from safestop.errors import ConfigError
+from safestop.errors import ConfigError, FieldError
 from safestop.model.builtin import builtin_scenario, corridor_scenario
 from safestop.model.plant import DWELL, GARAGE, MOVE, BusState, PlantModel, PlantState
 from safestop.model.scenario import Scenario
@@ -295,16 +295,20 @@ def test_schedule_holding_keeps_a_share_of_the_arrival_lateness(model: PlantMode
 
 # --- parameters and modes -------------------------------------------------------------------
 @pytest.mark.parametrize(("name", "params", "match"), [
-    ("forward-headway", {"gain": 1.5}, r"`gain` must be from 0 to 1, got 1.5"),
-    ("forward-headway", {"slack_s": -1}, r"`slack_s` must be at least 0, got -1"),
-    ("forward-headway", {"target_headway_s": 0}, r"`target_headway_s` must be above 0"),
-    ("two-way", {"gain": "high"}, r"`gain` must be a number, got 'high'"),
-    ("self-coordinating", {"gain": 1.0}, r"`gain` must be at least 0 and below 1, got 1"),
-    ("no-control", {"cruise_level": True}, r"`cruise_level` must be a number"),
-    ("forward-headway", {"gian": 0.5}, r"`policy` forward-headway: unknown parameter .gian.; known: gain, "),
+    ("forward-headway", {"gain": 1.5}, r"^`policy` forward-headway: `gain` must be from 0 to 1, got 1.5$"),
+    ("forward-headway", {"slack_s": -1}, r"`slack_s` must be at least 0 s, got -1$"),
+    ("forward-headway", {"target_headway_s": 0}, r"`target_headway_s` must be above 0 s, got 0$"),
+    ("two-way", {"gain": "high"}, r"two-way: `gain` must be a number from 0 to 1, got 'high'$"),
+    ("self-coordinating", {"gain": 1.0}, r"`gain` must be at least 0 and below 1, got 1$"),
+    ("no-control", {"cruise_level": True}, r"`cruise_level` must be a number above 0, got True$"),
+    ("forward-headway", {"gian": 0.5}, r"^`policy` forward-headway: unknown parameter .gian.; known: cruise_level, "
+                                       r"control_stops, gain, slack_s, target_headway_s, measure_at$"),
     ("forward-headway", {"measure_at": "departure"}, r"`measure_at` must be 'arrival' or 'ready', got 'departure'"),
+    ("forward-headway", {"control_stops": 1.5}, r"`control_stops` must be 'all' or stop numbers joined by '\+'"),
     ("schedule-holding", {"gain": -0.1}, r"`gain` must be from 0 to 1, got -0.1"),
-    ("lookahead-headway", {"target_headway_s": -3}, r"`target_headway_s` must be above 0"),
+    ("schedule-holding", {"measure_at": "ready"}, r"schedule-holding: unknown parameter 'measure_at'"),
+    ("lookahead-headway", {"target_headway_s": -3}, r"`target_headway_s` must be above 0 s, got -3$"),
+    ("lookahead-headway", {"terminal_cost": "none"}, r"`terminal_cost` must be 'zero' or 'schedule', got 'none'$"),
 ])
 def test_bad_parameters_are_one_line_config_errors(name: str, params: dict[str, object], match: str) -> None:
     with pytest.raises(ConfigError, match=match):
@@ -315,12 +319,13 @@ def test_bad_parameters_are_one_line_config_errors(name: str, params: dict[str, 
     (0, r"street stops 1 to 3 .*got 0"),
     ("1+x", r"'all' or stop numbers joined by '\+'"),
     ("5", r"street stops 1 to 3 .*got 5"),
-    (1.5, r"'all' or stop numbers"),
+    ((1, 9), r"street stops 1 to 3 .*got 9"),
 ])
 def test_bad_control_stops_fail_on_reset(model: PlantModel, spec: object, match: str) -> None:
-    policy = ForwardHeadwayPolicy(control_stops=spec)  # type: ignore[arg-type]
-    with pytest.raises(ConfigError, match=match):
+    policy = ForwardHeadwayPolicy(control_stops=spec)
+    with pytest.raises(FieldError, match=match) as info:
         policy.reset(model)
+    assert info.value.field == "policy" and info.value.path == "policy.params.control_stops"
 
 
 def test_cruise_level_must_be_a_speed_level(model: PlantModel) -> None:

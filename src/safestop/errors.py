@@ -9,7 +9,9 @@ library's name: ``duration_s``, ``seed``, ``out``, ``policy``) and the rest of t
 field in :attr:`SafestopError.path` (``route.stops[2].position_m``; the message names it too).
 The library words an error with the field (``` `duration_s` must be ...```); only the command
 line knows which flag sets a field and words the same error with the flag (``--duration must be
-...``), see :meth:`SafestopError.worded`.
+...``), see :meth:`SafestopError.worded`. A reason that speaks of another setting names it as
+``{overwrite}`` and lists it in ``mentions``; the library words it `` `overwrite` ``, the command
+line as its flag. No error is ever routed by its text: the field and the path are data.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ __all__ = [
     "ConfigError",
     "FieldError",
     "InfeasibleActionError",
+    "PathValueError",
     "SafestopError",
     "ScenarioError",
 ]
@@ -32,31 +35,39 @@ class SafestopError(Exception):
     is about one setting and reads "`seed` must be ...".
     """
 
-    def __init__(self, reason: str, *, field: str | None = None, path: str | None = None) -> None:
+    def __init__(self, reason: str, *, field: str | None = None, path: str | None = None,
+                 mentions: tuple[str, ...] = ()) -> None:
         self.reason = reason
         self.field = field
-        # where in a file the error is (``route.stops[2].position_m``); the message names it already
+        # where in a file or a setting the error is (``route.stops[2].position_m``, ``policy.params.gain``)
         self.path = path if path is not None else field
+        # other settings the reason speaks of, written ``{name}`` in it
+        self.mentions = tuple(mentions)
         super().__init__(self.worded())
 
     def worded(self, names: Mapping[str, str] | None = None) -> str:
-        """The message, the field named as ``names`` calls it (a flag), or in backquotes."""
+        """The message, each setting named as ``names`` calls it (a flag), or in backquotes."""
+        names = names or {}
+        reason = self.reason
+        for other in self.mentions:
+            reason = reason.replace(f"{{{other}}}", names.get(other, f"`{other}`"))
         if self.field is None:
-            return self.reason
-        name = (names or {}).get(self.field, f"`{self.field}`")
-        sep = "" if self.reason[:1] in (":", ",") else " "
-        return f"{name}{sep}{self.reason}"
+            return reason
+        name = names.get(self.field, f"`{self.field}`")
+        sep = "" if reason[:1] in (":", ",") else " "
+        return f"{name}{sep}{reason}"
 
     def __str__(self) -> str:
         return self.worded()
 
     def __reduce__(self) -> tuple[object, ...]:
         # Errors raised in worker processes cross back pickled; keep the field.
-        return (_rebuild, (type(self), self.reason, self.field, self.path))
+        return (_rebuild, (type(self), self.reason, self.field, self.path, self.mentions))
 
 
-def _rebuild(cls: type[SafestopError], reason: str, field: str | None, path: str | None) -> SafestopError:
-    return cls(reason, field=field, path=path)
+def _rebuild(cls: type[SafestopError], reason: str, field: str | None, path: str | None,
+             mentions: tuple[str, ...] = ()) -> SafestopError:
+    return cls(reason, field=field, path=path, mentions=mentions)
 
 
 class ScenarioError(SafestopError):
@@ -81,12 +92,37 @@ class FieldError(ConfigError):
     :meth:`SafestopError.worded`.
     """
 
-    def __init__(self, field: str, reason: str, *, path: str | None = None) -> None:
-        super().__init__(reason, field=field, path=path)
+    field: str
+
+    def __init__(self, field: str, reason: str, *, path: str | None = None, mentions: tuple[str, ...] = ()) -> None:
+        super().__init__(reason, field=field, path=path, mentions=mentions)
+
+    def at(self, field: str) -> FieldError:
+        """The same error about the setting ``field`` (a policy given as ``policies`` or ``agent``).
+
+        The path moves with it: ``policy.params.gain`` becomes ``agent.params.gain``.
+        """
+        path = self.path or self.field
+        moved = field + path[len(self.field):] if path.startswith(self.field) else field
+        return FieldError(field, self.reason, path=moved, mentions=self.mentions)
 
     def __reduce__(self) -> tuple[object, ...]:
-        return (_rebuild_field, (self.field, self.reason, self.path))
+        return (_rebuild_field, (self.field, self.reason, self.path, self.mentions))
 
 
-def _rebuild_field(field: str, reason: str, path: str | None) -> FieldError:
-    return FieldError(field, reason, path=path)
+def _rebuild_field(field: str, reason: str, path: str | None, mentions: tuple[str, ...] = ()) -> FieldError:
+    return FieldError(field, reason, path=path, mentions=mentions)
+
+
+class PathValueError(ValueError):
+    """A validator's error about one field of a file, its dotted path carried as data.
+
+    Raised inside pydantic validators (which wrap a ``ValueError``); the scenario's and the sweep's
+    loaders read :attr:`path` from it instead of from the message. The message is
+    "`path` reason".
+    """
+
+    def __init__(self, path: str, reason: str) -> None:
+        self.path = path
+        self.reason = reason
+        super().__init__(f"`{path}` {reason}")

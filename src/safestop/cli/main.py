@@ -6,7 +6,6 @@ status 2, with nothing written.
 
 from __future__ import annotations
 
-import inspect
 import os
 import sys
 from pathlib import Path
@@ -173,7 +172,8 @@ def _check_duration(scenario: object, duration: int | None, allow_idle: bool) ->
 @app.command()
 def simulate(
     scenario: Scenario_ = "bellaire",
-    policy: Annotated[str, typer.Option(help="policy name (see `safestop policies`)")] = "baseline",
+    policy: Annotated[str, typer.Option(help="policy: name[:key=value...], e.g. forward-headway:gain=0.4 "
+                                        "(see `safestop policies`)")] = "baseline",
     seed: Annotated[int, typer.Option(min=0, help="seed of the run's random streams")] = 0,
     duration: Duration = None,
     horizon: Horizon = None,
@@ -189,12 +189,14 @@ def simulate(
     from safestop.experiments.runner import RunSpec, run, validate
     from safestop.io import check_out
     from safestop.model.limits import check_run_fits
+    from safestop.policies import parse_policy
 
     check_out(out, "simulate", overwrite=overwrite)
     draw = _figures(figures) != "none"  # one run: it is the first and all
+    name, params = parse_policy(policy)  # the registry's check, field `policy`
     sc = load_scenario(scenario)
-    spec = RunSpec.of(sc, policy, _policy_params(policy, horizon), seed=seed, duration_s=duration, backend=backend,
-                      traffic=traffic, record_timing=timing, figures=draw)
+    spec = RunSpec.of(sc, name, {**params, **_policy_params(name, params, horizon)}, seed=seed, duration_s=duration,
+                      backend=backend, traffic=traffic, record_timing=timing, figures=draw)
     validate(spec)  # a FieldError, worded with the flag by main() through FLAGS
     pol = spec.make_policy()
     adapted = pol.adapt_scenario(sc)  # e.g. the holding strategies run in headway mode
@@ -203,23 +205,26 @@ def simulate(
     with _progress(spec.duration, f"{policy} on {sc.name}") as tick:
         output = run(spec, progress=None if tick is None else lambda done, _total: tick(done))
     output.write(out, overwrite=overwrite)
-    result = output.result
-    tot = result.summary["totals"]
-    dec = result.summary["decisions"]
-    echo(f"wrote {out}: {tot['arrived']} passengers, {tot['passenger_seconds']:.0f} passenger-seconds waited, "
-         f"decision mean {dec['mean_ms']:.3f} ms / max {dec['max_ms']:.3f} ms")
+    from safestop.sim.measure_registry import headline
+
+    echo(f"wrote {out}: {headline(output.result.summary)}")
 
 
 @app.command()
 def policies() -> None:
-    """List the policies."""
-    from safestop.policies import POLICIES
+    """List the policies and each one's parameters: type, default, bounds and help."""
+    from safestop.policies import POLICIES, policy_parameters
 
     rows = []
-    for name, factory in sorted(POLICIES.items()):
-        doc = (factory.__doc__ or "").strip().splitlines()[0] if factory.__doc__ else ""
-        rows.append((name, doc))
-    print_table(("policy", "description"), rows)
+    for name, cls in POLICIES.items():
+        doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
+        rows.append((name, "", "", "", "", doc))
+        for p in policy_parameters(name):
+            default = "none" if p.default is None else str(p.default).lower() if isinstance(p.default, bool) \
+                else str(p.default)
+            rows.append(("", p.name, p.type, default, p.bounds, p.help))
+    print_table(("policy", "parameter", "type", "default", "bounds", "description"), rows,
+                title="Policies: write one as name[:key=value...] in every command")
 
 
 @app.command()
@@ -306,21 +311,21 @@ def parse_horizon(text: str) -> int | str:
     return value
 
 
-def _policy_params(policy: str, horizon: str | None) -> dict[str, object]:
+def _policy_params(policy: str, params: dict[str, object], horizon: str | None) -> dict[str, object]:
+    """``--horizon`` as the policy's ``horizon_s`` (checked by the registry, as every command checks it)."""
     if horizon is None:
         return {}
     value = parse_horizon(horizon)
-    from safestop.experiments.runner import check_policy_params
-    from safestop.policies import POLICIES
+    from safestop.policies import check_policy, has_param
 
-    try:  # the look-ahead policy's own bound, the one every command applies
-        check_policy_params("lookahead", {"horizon_s": value})
+    if not has_param(policy, "horizon_s"):
+        raise ConfigError(f": policy {policy!r} has no look-ahead horizon (use it with lookahead)", field="horizon_s")
+    if "horizon_s" in params:
+        raise ConfigError(f": the policy sets horizon_s={params['horizon_s']} already", field="horizon_s")
+    try:  # the policy's own bound, the one every command applies
+        check_policy(policy, {"horizon_s": value})
     except FieldError as exc:
         raise ConfigError(exc.reason, field="horizon_s") from None
-
-    factory = POLICIES.get(policy)
-    if factory is not None and "horizon_s" not in inspect.signature(factory).parameters:
-        raise ConfigError(f": policy {policy!r} has no look-ahead horizon (use it with lookahead)", field="horizon_s")
     return {"horizon_s": value}
 
 
@@ -350,12 +355,12 @@ class _progress:
 
 # The library names a setting by its field; the command line by its flag (the same flag everywhere).
 FLAGS = {
-    "out": "--out", "seed": "--seed", "runs": "--runs", "duration_s": "--duration", "workers": "--workers",
-    "horizon_s": "--horizon", "horizons": "--horizons", "policy": "--policy", "policies": "--policies",
-    "backend": "--backend", "traffic": "--traffic", "figures": "--figures", "scheduler": "--scheduler",
-    "scenario": "--scenario", "warmup_s": "--warmup", "arrivals": "--arrivals",
-    # the run recipe's paths (runner.FieldError) for the settings a flag sets
-    "policy.params.horizon_s": "--horizon", "policy.params": "--policy",
+    "out": "--out", "overwrite": "--overwrite", "seed": "--seed", "runs": "--runs", "duration_s": "--duration",
+    "workers": "--workers", "horizon_s": "--horizon", "horizons": "--horizons", "policy": "--policy",
+    "policies": "--policies", "backend": "--backend", "traffic": "--traffic", "figures": "--figures",
+    "scheduler": "--scheduler", "scenario": "--scenario", "warmup_s": "--warmup", "arrivals": "--arrivals",
+    "agent": "--agent", "background": "--background", "label": "--label", "algo": "--algo",
+    "baselines": "--baselines", "allow_idle": "--allow-idle", "retry_failed": "--retry-failed",
 }
 
 

@@ -5,8 +5,10 @@ SUMO comparison) describes each run by a :class:`RunSpec` and runs it with :func
 all build the policy, adapt the scenario to it, size the plant and call the simulator the same way.
 :func:`validate` checks a spec without running it, and every command calls it for all its runs
 before the first one starts: a setting one command refuses, every command refuses, with the same
-:class:`~safestop.errors.FieldError` (its ``field`` is the setting's path, e.g.
-``policy.params.control_stops``; a command line may map it to a flag).
+:class:`~safestop.errors.FieldError` (its ``field`` is the setting, e.g. ``policy``, its ``path``
+the parameter, ``policy.params.control_stops``; a command line maps the field to a flag). The
+policy is built and checked by the registry (:mod:`safestop.policies.registry`), the one place
+that knows a policy's parameters.
 
 :func:`run_pool` runs many tasks on worker processes that die with their parent (Linux's
 ``PR_SET_PDEATHSIG`` and, everywhere, a thread that watches the parent's process id), ignore
@@ -21,9 +23,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
-import inspect
 import os
-import re
 import signal
 import sys
 import threading
@@ -115,7 +115,9 @@ class RunSpec:
 
     def make_policy(self) -> Policy:
         """A fresh policy (not yet adapted or reset); a bad name or parameter is a :class:`FieldError`."""
-        return _make_policy(self.policy, self.policy_params)
+        from safestop.policies import make_policy
+
+        return make_policy(self.policy, **self.policy_params)
 
 
 @dataclass
@@ -159,54 +161,6 @@ def _simulate(policy: Policy, plant: Plant, spec: RunSpec, progress: Callable[[i
 
 
 # --- validation ---------------------------------------------------------------------------------
-def _parameters(factory: Callable[..., Any]) -> list[str] | None:
-    """Keyword parameters of a policy factory, None if it takes any."""
-    sig = inspect.signature(factory)
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in sig.parameters.values()):
-        return None
-    return [n for n, p in sig.parameters.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
-
-
-_PREFIX = re.compile(r"^(--)?policy( [\w.-]+)?:? ")
-
-
-def _make_policy(policy: str, params: dict[str, Any]) -> Policy:
-    """Build a policy by name; a bad name or parameter is a :class:`FieldError` on that field."""
-    from safestop.policies import POLICIES
-
-    factory = POLICIES.get(policy)
-    if factory is None:
-        raise FieldError("policy", f"unknown policy {policy!r}; known: {', '.join(sorted(POLICIES))}")
-    known = _parameters(factory)
-    for name in params:
-        if known is not None and name not in known:
-            raise FieldError(f"policy.params.{name}", f"policy {policy!r} has no parameter {name!r}; "
-                             f"known: {', '.join(known) or 'none'}")
-    try:
-        return factory(**params)
-    except ConfigError as exc:
-        raise _policy_error(policy, params, exc) from None
-    except TypeError as exc:  # a factory that takes **kwargs and refuses one
-        raise FieldError("policy.params", str(exc)) from None
-
-
-def _policy_error(policy: str, params: Mapping[str, Any], exc: ConfigError) -> FieldError:
-    """A policy's own error as a FieldError on the parameter it names (else on the policy)."""
-    from safestop.policies import POLICIES
-
-    if isinstance(exc, FieldError):
-        return exc
-    if exc.field not in (None, "policy"):  # a policy's error on one of its parameters
-        return FieldError(f"policy.params.{exc.field}", exc.reason)
-    reason = _PREFIX.sub("", str(exc))
-    named = re.match(r"^`?([A-Za-z_]\w*)`? ", reason)
-    known = (_parameters(POLICIES[policy]) or []) if policy in POLICIES else []
-    where = "policy"
-    if named and (named.group(1) in params or named.group(1) in known):
-        where = f"policy.params.{named.group(1)}"
-    return FieldError(where, reason)
-
-
 def _check_settings(spec: RunSpec) -> None:
     """The spec's own numbers and plant, which need no policy."""
     from safestop.model.randomness import check_seed
@@ -236,10 +190,7 @@ def _check_policy(spec: RunSpec) -> None:
 
     policy = spec.make_policy()
     scenario = adapt_scenario(spec.scenario, policy)
-    try:
-        policy.reset(PlantModel(scenario))
-    except ConfigError as exc:
-        raise _policy_error(spec.policy, spec.policy_params, exc) from None
+    policy.reset(PlantModel(scenario))  # a policy refuses a scenario with its own FieldError
 
 
 def check_policy_params(policy: str, params: Mapping[str, Any]) -> None:
@@ -248,7 +199,9 @@ def check_policy_params(policy: str, params: Mapping[str, Any]) -> None:
     For settings that name a policy before a scenario is chosen (``reproduce``'s horizons); the
     reason is the one :func:`validate` gives for the same parameters.
     """
-    _make_policy(policy, dict(params))
+    from safestop.policies import check_policy
+
+    check_policy(policy, params)
 
 
 def validate(spec: RunSpec) -> None:
@@ -282,12 +235,7 @@ def run(spec: RunSpec, *, progress: ProgressHook | None = None, policy: Policy |
     total = spec.duration
     tick = None if progress is None else (lambda done: progress(done, total))
     start, cpu = time.perf_counter(), time.process_time()
-    try:
-        result = _simulate(pol, plant, spec, tick)
-    except ConfigError as exc:  # a policy that refuses the plant's model only now
-        if str(exc).startswith(("policy ", "--policy")):
-            raise _policy_error(spec.policy, spec.policy_params, exc) from None
-        raise
+    result = _simulate(pol, plant, spec, tick)  # a policy that refuses the plant's model raises its FieldError
     return RunOutput(spec, result, plant, pol, time.perf_counter() - start, time.process_time() - cpu)
 
 

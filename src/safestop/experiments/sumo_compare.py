@@ -1,6 +1,6 @@
 """The controller against the baseline on SUMO, at several traffic levels and seeds.
 
-    python -m safestop.experiments.sumo_compare --scenario bellaire --seeds 10 --out out/sumo-compare
+    python -m safestop.cli.sumo_compare --scenario bellaire --seeds 10 --out out/sumo-compare
 
 writes ``runs.csv`` (one row per run) and ``comparison.md`` (the table of ``docs/sumo.md``) into
 the output folder, atomically. Both policies see the same passengers for a seed (common random
@@ -9,18 +9,13 @@ numbers) and the same SUMO seed.
 
 from __future__ import annotations
 
-import argparse
-import sys
-from pathlib import Path
-
 import pandas as pd
 
-from safestop.errors import ConfigError, SafestopError
+from safestop.errors import FieldError
 from safestop.experiments.runner import RunSpec, run, validate_all
-from safestop.io import atomic_dir, check_out
 from safestop.model.builtin import load_scenario
 from safestop.model.scenario import Scenario
-from safestop.policies import POLICIES
+from safestop.policies import policy_class
 
 __all__ = ["compare_on_sumo", "comparison_markdown"]
 
@@ -36,8 +31,10 @@ def compare_on_sumo(
     horizon_s: int = 5, duration_s: int | None = None,
 ) -> pd.DataFrame:
     """One row per (traffic, policy, seed) with the run's headline measures."""
-    if controller not in POLICIES:
-        raise ConfigError(f"--controller: unknown policy {controller!r}; known: {', '.join(sorted(POLICIES))}")
+    try:
+        policy_class(controller)
+    except FieldError as exc:
+        raise exc.at("controller") from None
     sc = load_scenario(scenario_name)
     specs = [_spec(sc, name, horizon_s, seed, duration_s, traffic) for traffic in traffic_levels for seed in seeds
              for name in ("baseline", controller)]
@@ -94,38 +91,3 @@ def comparison_markdown(runs: pd.DataFrame, controller: str) -> str:
             f"| {base['achieved_over_commanded'].mean():.3f}, {ctrl['achieved_over_commanded'].mean():.3f} |"
         )
     return "\n".join(lines) + "\n"
-
-
-def main(argv: list[str] | None = None) -> None:
-    """Command line: run the comparison and write runs.csv and comparison.md."""
-    parser = argparse.ArgumentParser(prog="python -m safestop.experiments.sumo_compare",
-                                     description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default="bellaire")
-    parser.add_argument("--traffic", default="none,light,medium,heavy", help="comma-separated presets or TOML files")
-    parser.add_argument("--seeds", type=int, default=10, help="seeds 0 .. N-1")
-    parser.add_argument("--controller", default="lookahead")
-    parser.add_argument("--horizon", type=int, default=5)
-    parser.add_argument("--duration", type=int, default=None, help="simulated seconds (default: service span)")
-    parser.add_argument("--out", type=Path, default=Path("out/sumo-compare"))
-    parser.add_argument("--overwrite", action="store_true", help="replace an earlier output in --out")
-    args = parser.parse_args(argv)
-    if args.seeds < 1:
-        raise SystemExit("python -m safestop.experiments.sumo_compare: --seeds must be at least 1")
-    try:
-        check_out(args.out, "sumo compare", overwrite=args.overwrite)
-        runs = compare_on_sumo(args.scenario, args.traffic.split(","), list(range(args.seeds)),
-                               controller=args.controller, horizon_s=args.horizon, duration_s=args.duration)
-    except SafestopError as exc:
-        print(f"python -m safestop.experiments.sumo_compare: {exc}", file=sys.stderr)
-        raise SystemExit(2) from None
-    table = comparison_markdown(runs, args.controller)
-    with atomic_dir(args.out, "sumo compare", overwrite=args.overwrite) as tmp:
-        runs.to_csv(tmp / "runs.csv", index=False)
-        (tmp / "comparison.md").write_text(table, encoding="utf-8")
-    print(table, end="")
-    means = runs.groupby(["traffic", "policy"], sort=False)["passenger_seconds"].agg(["mean", "std"])
-    print(means.to_string(float_format=lambda v: f"{v:.0f}"))
-
-
-if __name__ == "__main__":
-    main()

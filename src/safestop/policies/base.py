@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 from abc import ABC, abstractmethod
-from typing import Literal
+from typing import Any, ClassVar, Literal
 
+from safestop.errors import FieldError
 from safestop.model.plant import PlantModel, PlantState
 from safestop.model.scenario import Scenario
+from safestop.policies.params import PolicyParams, check_params, policy_error
 
 __all__ = ["OperatingMode", "Policy"]
 
@@ -23,7 +26,12 @@ class Policy(ABC):
     * :attr:`operating_mode`: the operating mode it needs (None: it runs in either);
     * :meth:`adapt_scenario`: the scenario it runs on, given the one asked for (by default the same
       scenario in :attr:`operating_mode`); every command runs a policy on the scenario this returns;
-    * :meth:`reset` before a run, then :meth:`decide` each second.
+    * :meth:`reset` before a run, then :meth:`decide` each second;
+    * :attr:`name` (the registry's name, recorded in every summary) and ``Params``, the frozen
+      dataclass of its parameters (:mod:`safestop.policies.params`), held checked in :attr:`params`.
+
+    ``Policy(**values)`` or ``Policy(params)`` checks the parameters against ``Params``, so a policy
+    built directly is checked as :func:`~safestop.policies.make_policy` checks it.
 
     ``decide`` sees the state at the start of the second (time, every bus, every stop's queue;
     the timetable through ``self.model``) and returns one level index per bus: for a moving bus
@@ -33,9 +41,20 @@ class Policy(ABC):
     """
 
     name: str = "policy"
+    Params: ClassVar[type[PolicyParams]] = PolicyParams
+    params: PolicyParams
 
-    def __init__(self) -> None:
+    def __init__(self, params: PolicyParams | None = None, /, **values: Any) -> None:
+        if params is not None:
+            if values:
+                raise TypeError("give a policy its Params or keyword values, not both")
+            values = {f.name: getattr(params, f.name) for f in dataclasses.fields(params)}
+        self.params = check_params(self.name, self.Params, values)
         self._model: PlantModel | None = None
+
+    def param_error(self, reason: str, param: str | None = None) -> FieldError:
+        """An error of this policy's setting (of its parameter ``param``), as every command words it."""
+        return policy_error(self.name, reason, param)
 
     @property
     def horizon_s(self) -> int | None:
@@ -73,4 +92,4 @@ class Policy(ABC):
 
     def describe(self) -> dict[str, object]:
         """Name and parameters, for the run's summary."""
-        return {"name": self.name}
+        return {"name": self.name, **dataclasses.asdict(self.params)}

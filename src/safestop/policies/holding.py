@@ -35,12 +35,13 @@ from __future__ import annotations
 
 import operator
 from abc import abstractmethod
-from typing import SupportsIndex
+from dataclasses import dataclass
+from typing import Any, Literal, SupportsIndex
 
-from safestop.errors import ConfigError
 from safestop.model.plant import DWELL, GARAGE, MOVE, BusState, PlantModel, PlantState
 from safestop.model.scenario import Scenario
 from safestop.policies.base import OperatingMode, Policy
+from safestop.policies.params import PolicyParams, param, policy_error
 
 __all__ = [
     "ForwardHeadwayPolicy",
@@ -137,10 +138,23 @@ class NoControlPolicy(Policy):
 
     name = "no-control"
 
-    def __init__(self, cruise_level: float = 1.0) -> None:
-        super().__init__()
-        self.cruise_level = _number(self.name, "cruise_level", cruise_level, low=0.0, low_open=True)
+    @dataclass(frozen=True)
+    class Params(PolicyParams):
+        """The parameters this policy declares (its help is in `safestop policies`)."""
+
+        cruise_level: float = param(1.0, "speed level between stops, a multiple of speed.level_step "
+                                    "(1: drive with the traffic)", low=0.0, low_open=True)
+
+    params: Params
+
+    def __init__(self, params: PolicyParams | None = None, /, **values: Any) -> None:
+        super().__init__(params, **values)
         self._cruise_index = 0
+
+    @property
+    def cruise_level(self) -> float:
+        """The speed level buses cruise at between stops."""
+        return self.params.cruise_level
 
     @property
     def operating_mode(self) -> OperatingMode:
@@ -149,16 +163,14 @@ class NoControlPolicy(Policy):
 
     def reset(self, model: PlantModel) -> None:
         if model.schedule_mode:
-            raise ConfigError(
-                f"policy {self.name}: releases buses itself and needs `operations.mode = \"headway\"`, "
-                f"but scenario {model.scenario.name!r} is in schedule mode (`safestop compare` sets the mode itself)"
-            )
+            raise self.param_error(
+                f"releases buses itself and needs `operations.mode = \"headway\"`, but scenario "
+                f"{model.scenario.name!r} is in schedule mode (`safestop compare` sets the mode itself)")
         steps = self.cruise_level / model.lam
         if abs(steps - round(steps)) > 1e-9 or not 1 <= round(steps) <= model.n_levels:
-            raise ConfigError(
-                f"policy {self.name}: `cruise_level` must be a speed level from {model.lam:g} to "
-                f"{model.n_levels * model.lam:g} in steps of {model.lam:g}, got {self.cruise_level:g}"
-            )
+            raise self.param_error(
+                f"must be a speed level from {model.lam:g} to {model.n_levels * model.lam:g} in steps of "
+                f"{model.lam:g}, got {self.cruise_level:g}", "cruise_level")
         super().reset(model)
         self._cruise_index = round(steps)
 
@@ -188,17 +200,23 @@ class HoldingPolicy(NoControlPolicy):
 
     Subclasses define :meth:`hold_s`. ``control_stops`` is ``"all"`` (every street stop), a list of
     stop indices, or indices joined by ``+`` (``"1+3"``), as the command line writes them.
-    ``measure_at`` is the event the forward headway is measured between: ``"arrival"`` (the second
-    each bus arrived at the stop) or ``"ready"`` (the second each was first ready to leave it).
+    ``measure_at`` (the rules that declare it) is the event the forward headway is measured
+    between: ``"arrival"`` (the second each bus arrived at the stop) or ``"ready"`` (the second each
+    was first ready to leave it).
     """
 
-    def __init__(self, *, control_stops: str | list[int] | tuple[int, ...] = "all", cruise_level: float = 1.0,
-                 measure_at: str = "arrival") -> None:
-        super().__init__(cruise_level=cruise_level)
-        if measure_at not in ("arrival", "ready"):
-            raise ConfigError(f"policy {self.name}: `measure_at` must be 'arrival' or 'ready', got {measure_at!r}")
-        self.measure_at = measure_at
-        self._control_spec = control_stops
+    @dataclass(frozen=True)
+    class Params(NoControlPolicy.Params):
+        """The parameters this policy declares (its help is in `safestop policies`)."""
+
+        control_stops: str | int | tuple[int, ...] = param(
+            "all", "the stops that hold: 'all' (every street stop) or stop numbers joined by '+'",
+            kind="'all' or stop numbers joined by '+'")
+
+    params: Params
+
+    def __init__(self, params: PolicyParams | None = None, /, **values: Any) -> None:
+        super().__init__(params, **values)
         self.control_stops: tuple[int, ...] = ()
         self.holds: list[tuple[int, int, int, float]] = []  # (bus, stop, ready_s, hold_s), for inspection
         self._seen: dict[int, tuple[int, int, int]] = {}
@@ -208,9 +226,14 @@ class HoldingPolicy(NoControlPolicy):
         self._visit: dict[int, tuple[int, int, int]] = {}
         self._release_at: dict[int, float] = {}
 
+    @property
+    def measure_at(self) -> str:
+        """The event forward headways are measured between (``arrival`` unless the rule declares it)."""
+        return str(getattr(self.params, "measure_at", "arrival"))
+
     def reset(self, model: PlantModel) -> None:
         super().reset(model)
-        self.control_stops = _parse_stops(self.name, self._control_spec, model.n_stops)
+        self.control_stops = _parse_stops(self.name, self.params.control_stops, model.n_stops)
         self.holds = []
         self._seen = {}
         self._last_arrival = {}
@@ -290,8 +313,8 @@ class HoldingPolicy(NoControlPolicy):
         return {**super().describe(), "control_stops": self._describe_stops()}
 
     def _describe_stops(self) -> object:
-        spec = self._control_spec
-        if isinstance(spec, str):
+        spec = self.params.control_stops
+        if isinstance(spec, str | int):
             return spec
         return list(spec)
 
@@ -301,32 +324,32 @@ class ForwardHeadwayPolicy(HoldingPolicy):
 
     name = "forward-headway"
 
-    def __init__(
-        self,
-        gain: float = 0.5,
-        slack_s: float = 20.0,
-        target_headway_s: float | None = None,
-        control_stops: str | list[int] | tuple[int, ...] = "all",
-        cruise_level: float = 1.0,
-        measure_at: str = "arrival",
-    ) -> None:
-        super().__init__(control_stops=control_stops, cruise_level=cruise_level, measure_at=measure_at)
-        self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0)
-        self.slack_s = _number(self.name, "slack_s", slack_s, low=0.0)
-        self.target = None if target_headway_s is None else _number(
-            self.name, "target_headway_s", target_headway_s, low=0.0, low_open=True)
+    @dataclass(frozen=True)
+    class Params(HoldingPolicy.Params):
+        """The parameters this policy declares (its help is in `safestop policies`)."""
+
+        gain: float = param(0.5, "share of the headway error the hold makes up", low=0.0, high=1.0)
+        slack_s: float = param(20.0, "seconds added to every hold", low=0.0, unit="s")
+        target_headway_s: float | None = param(None, "the headway aimed at (default: the scenario's)", low=0.0,
+                                               low_open=True, unit="s")
+        measure_at: Literal["arrival", "ready"] = param("arrival", "the event forward headways are measured "
+                                                        "between: the arrivals or the first ready seconds")
+
+    params: Params
 
     def target_headway_s(self) -> float:
-        return self.target if self.target is not None else super().target_headway_s()
+        target = self.params.target_headway_s
+        return target if target is not None else super().target_headway_s()
 
     def hold_s(self, state: PlantState, bus: BusState, forward_s: float | None) -> float:
         target = self.target_headway_s()
         forward = target if forward_s is None else forward_s
-        return max(0.0, self.slack_s + self.gain * (target - forward))
+        return max(0.0, self.params.slack_s + self.params.gain * (target - forward))
 
     def describe(self) -> dict[str, object]:
-        return {**super().describe(), "gain": self.gain, "slack_s": self.slack_s, "measure_at": self.measure_at,
-                "target_headway_s": self.target_headway_s() if self._model is not None else self.target}
+        p = self.params
+        return {**super().describe(), "gain": p.gain, "slack_s": p.slack_s, "measure_at": self.measure_at,
+                "target_headway_s": self.target_headway_s() if self._model is not None else p.target_headway_s}
 
 
 class TwoWayPolicy(HoldingPolicy):
@@ -334,27 +357,28 @@ class TwoWayPolicy(HoldingPolicy):
 
     name = "two-way"
 
-    def __init__(
-        self,
-        gain: float = 0.5,
-        slack_s: float = 10.0,
-        control_stops: str | list[int] | tuple[int, ...] = "all",
-        cruise_level: float = 1.0,
-        measure_at: str = "arrival",
-    ) -> None:
-        super().__init__(control_stops=control_stops, cruise_level=cruise_level, measure_at=measure_at)
-        self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0)
-        self.slack_s = _number(self.name, "slack_s", slack_s, low=0.0)
+    @dataclass(frozen=True)
+    class Params(HoldingPolicy.Params):
+        """The parameters this policy declares (its help is in `safestop policies`)."""
+
+        gain: float = param(0.5, "share of the backward minus the forward headway held (0.5 splits it)",
+                            low=0.0, high=1.0)
+        slack_s: float = param(10.0, "seconds added to every hold", low=0.0, unit="s")
+        measure_at: Literal["arrival", "ready"] = param("arrival", "the event forward headways are measured "
+                                                        "between: the arrivals or the first ready seconds")
+
+    params: Params
 
     def hold_s(self, state: PlantState, bus: BusState, forward_s: float | None) -> float:
         # Both gaps between arrivals at this stop: the follower's predicted one minus this bus's,
         # and this bus's minus the leader's (or the leader's and this bus's ready seconds).
         backward = self.backward_headway_s(state, bus, since_s=float(bus.arrival_s))
         forward = self.target_headway_s() if forward_s is None else forward_s
-        return max(0.0, self.slack_s + self.gain * (backward - forward))
+        return max(0.0, self.params.slack_s + self.params.gain * (backward - forward))
 
     def describe(self) -> dict[str, object]:
-        return {**super().describe(), "gain": self.gain, "slack_s": self.slack_s, "measure_at": self.measure_at}
+        p = self.params
+        return {**super().describe(), "gain": p.gain, "slack_s": p.slack_s, "measure_at": self.measure_at}
 
 
 class SelfCoordinatingPolicy(HoldingPolicy):
@@ -362,20 +386,19 @@ class SelfCoordinatingPolicy(HoldingPolicy):
 
     name = "self-coordinating"
 
-    def __init__(
-        self,
-        gain: float = 0.3,
-        control_stops: str | list[int] | tuple[int, ...] = "all",
-        cruise_level: float = 1.0,
-    ) -> None:
-        super().__init__(control_stops=control_stops, cruise_level=cruise_level)
-        self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0, high_open=True)
+    @dataclass(frozen=True)
+    class Params(HoldingPolicy.Params):
+        """The parameters this policy declares (its help is in `safestop policies`)."""
+
+        gain: float = param(0.3, "share of the backward headway held", low=0.0, high=1.0, high_open=True)
+
+    params: Params
 
     def hold_s(self, state: PlantState, bus: BusState, forward_s: float | None) -> float:
-        return self.gain * max(0.0, self.backward_headway_s(state, bus))
+        return self.params.gain * max(0.0, self.backward_headway_s(state, bus))
 
     def describe(self) -> dict[str, object]:
-        return {**super().describe(), "gain": self.gain}
+        return {**super().describe(), "gain": self.params.gain}
 
 
 class ScheduleHoldingPolicy(HoldingPolicy):
@@ -383,16 +406,15 @@ class ScheduleHoldingPolicy(HoldingPolicy):
 
     name = "schedule-holding"
 
-    def __init__(
-        self,
-        gain: float = 0.2,
-        slack_s: float = 20.0,
-        control_stops: str | list[int] | tuple[int, ...] = "all",
-        cruise_level: float = 1.0,
-    ) -> None:
-        super().__init__(control_stops=control_stops, cruise_level=cruise_level)
-        self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0)
-        self.slack_s = _number(self.name, "slack_s", slack_s, low=0.0)
+    @dataclass(frozen=True)
+    class Params(HoldingPolicy.Params):
+        """The parameters this policy declares (its help is in `safestop policies`)."""
+
+        gain: float = param(0.2, "share of the arrival lateness kept", low=0.0, high=1.0)
+        slack_s: float = param(20.0, "seconds of slack the virtual schedule adds at every control stop",
+                               low=0.0, unit="s")
+
+    params: Params
 
     def virtual_schedule(self, bus: BusState) -> tuple[float, float] | None:
         """(arrival, ready) of the virtual schedule at the bus's stop: the timetable plus the slack upstream.
@@ -406,7 +428,7 @@ class ScheduleHoldingPolicy(HoldingPolicy):
             return None
         arr, dep = sched
         upstream = sum(1 for c in self.control_stops if c < bus.stop)
-        shift = self.slack_s * upstream
+        shift = self.params.slack_s * upstream
         return arr + shift, dep + shift
 
     def hold_s(self, state: PlantState, bus: BusState, forward_s: float | None) -> float:
@@ -416,28 +438,10 @@ class ScheduleHoldingPolicy(HoldingPolicy):
         arrival_dev = bus.arrival_s - virtual[0]  # epsilon: lateness at arrival
         ready_dev = state.t_s - virtual[1]  # lateness at the ready second
         # leave at the virtual departure (ready + slack) plus the share `gain` of the arrival lateness
-        return max(0.0, self.slack_s + self.gain * arrival_dev - ready_dev)
+        return max(0.0, self.params.slack_s + self.params.gain * arrival_dev - ready_dev)
 
     def describe(self) -> dict[str, object]:
-        return {**super().describe(), "gain": self.gain, "slack_s": self.slack_s}
-
-
-def _number(policy: str, field: str, value: object, *, low: float | None = None, high: float | None = None,
-            low_open: bool = False, high_open: bool = False) -> float:
-    """Return a validated real parameter, or raise a one-line ConfigError naming it."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"policy {policy}: `{field}` must be a number, got {value!r}")
-    x = float(value)
-    if x != x or (low is not None and (x < low or (low_open and x == low))) or (
-            high is not None and (x > high or (high_open and x == high))):
-        if low is not None and high is not None and not (low_open or high_open):
-            bounds = f"from {low:g} to {high:g}"
-        else:
-            lo = "" if low is None else (f"above {low:g}" if low_open else f"at least {low:g}")
-            hi = "" if high is None else (f"below {high:g}" if high_open else f"at most {high:g}")
-            bounds = " and ".join(p for p in (lo, hi) if p)
-        raise ConfigError(f"policy {policy}: `{field}` must be {bounds}, got {x:g}")
-    return x
+        return {**super().describe(), "gain": self.params.gain, "slack_s": self.params.slack_s}
 
 
 def _parse_stops(policy: str, spec: object, n_stops: int) -> tuple[int, ...]:
@@ -457,14 +461,11 @@ def _parse_stops(policy: str, spec: object, n_stops: int) -> tuple[int, ...]:
                 raise ValueError("not a stop number")
             value = int(item) if isinstance(item, str) else operator.index(item)
         except (TypeError, ValueError):
-            raise ConfigError(
-                f"policy {policy}: `control_stops` must be 'all' or stop numbers joined by '+', got {spec!r}"
-            ) from None
+            raise policy_error(policy, f"must be 'all' or stop numbers joined by '+', got {spec!r}",
+                               "control_stops") from None
         if not 1 <= value < n_stops:
-            raise ConfigError(
-                f"policy {policy}: `control_stops` must be street stops 1 to {n_stops - 1} (the depot "
-                f"dispatches by the timetable), got {value}"
-            )
+            raise policy_error(policy, f"must be street stops 1 to {n_stops - 1} (the depot dispatches by the "
+                               f"timetable), got {value}", "control_stops")
         if value not in stops:
             stops.append(value)
     return tuple(sorted(stops))

@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from dataclasses import dataclass
+from typing import Any, Literal
 
 from safestop.control.dp import LookaheadProblem, Plan, solve
 from safestop.control.kernels import warm_up
 from safestop.control.trip import solve_long, trip_horizon_s
-from safestop.errors import ConfigError
 from safestop.model.plant import PlantModel, PlantState
 from safestop.model.rules import MAX_HORIZON_S
 from safestop.policies.base import Policy
+from safestop.policies.params import PolicyParams, param
 
 __all__ = ["LookaheadPolicy"]
 
@@ -27,20 +28,22 @@ class LookaheadPolicy(Policy):
 
     name = "lookahead"
 
-    def __init__(
-        self,
-        horizon_s: int | Literal["trip"] | None = None,
-        terminal_cost: Literal["zero", "schedule"] | None = None,
-    ) -> None:
-        super().__init__()
-        if horizon_s is not None and horizon_s != "trip":
-            if isinstance(horizon_s, bool) or not isinstance(horizon_s, int) or not 1 <= horizon_s <= MAX_HORIZON_S:
-                raise ConfigError(f"must be from 1 to {MAX_HORIZON_S} s or 'trip', got {horizon_s!r}",
-                                  field="horizon_s")
-        if terminal_cost not in (None, "zero", "schedule"):
-            raise ConfigError(f"must be 'zero' or 'schedule', got {terminal_cost!r}", field="terminal_cost")
-        self._horizon = horizon_s
-        self._terminal = terminal_cost
+    @dataclass(frozen=True)
+    class Params(PolicyParams):
+        """The parameters this policy declares (its help is in `safestop policies`)."""
+
+        horizon_s: int | Literal["trip"] | None = param(
+            None, "look-ahead in seconds, or 'trip': the rest of the round trip (default: the scenario's "
+            "controller.horizon_s)", low=1, high=MAX_HORIZON_S, unit="s")
+        terminal_cost: Literal["zero", "schedule"] | None = param(
+            None, "cost of the state at the horizon's end (default: the scenario's controller.terminal_cost)")
+
+    params: Params
+
+    def __init__(self, params: PolicyParams | None = None, /, **values: Any) -> None:
+        super().__init__(params, **values)
+        self._horizon = self.params.horizon_s
+        self._terminal = self.params.terminal_cost
         self.last_plans: list[Plan | None] = []
 
     @property

@@ -12,13 +12,14 @@ history yet (the start of service) the timetable's ``pd`` stands in.
 
 from __future__ import annotations
 
-from typing import Literal
+from dataclasses import dataclass
+from typing import Any
 
 from safestop.control.dp import Plan
-from safestop.errors import ConfigError
 from safestop.model.plant import DWELL, GARAGE, PlantModel, PlantState
 from safestop.policies.base import OperatingMode
 from safestop.policies.lookahead import LookaheadPolicy
+from safestop.policies.params import PolicyParams, param
 
 __all__ = ["HeadwayLookaheadPolicy"]
 
@@ -28,17 +29,18 @@ class HeadwayLookaheadPolicy(LookaheadPolicy):
 
     name = "lookahead-headway"
 
-    def __init__(
-        self,
-        horizon_s: int | Literal["trip"] | None = None,
-        terminal_cost: Literal["zero", "schedule"] | None = None,
-        target_headway_s: float | None = None,
-    ) -> None:
-        super().__init__(horizon_s=horizon_s, terminal_cost=terminal_cost)
-        if target_headway_s is not None and (isinstance(target_headway_s, bool) or not isinstance(
-                target_headway_s, int | float) or not target_headway_s > 0):
-            raise ConfigError(f"policy {self.name}: `target_headway_s` must be above 0, got {target_headway_s!r}")
-        self._target = None if target_headway_s is None else float(target_headway_s)
+    @dataclass(frozen=True)
+    class Params(LookaheadPolicy.Params):
+        """The parameters this policy declares (its help is in `safestop policies`)."""
+
+        target_headway_s: float | None = param(None, "the headway behind the bus ahead aimed at (default: the "
+                                               "scenario's)", low=0.0, low_open=True, unit="s")
+
+    params: Params
+
+    def __init__(self, params: PolicyParams | None = None, /, **values: Any) -> None:
+        super().__init__(params, **values)
+        self._target = self.params.target_headway_s
         self._history: list[dict[int, float]] = []
         self.headway_s = 0
 
@@ -49,10 +51,9 @@ class HeadwayLookaheadPolicy(LookaheadPolicy):
 
     def reset(self, model: PlantModel) -> None:
         if model.schedule_mode:
-            raise ConfigError(
-                f"policy {self.name}: releases buses by headway and needs `operations.mode = \"headway\"`, "
-                f"but scenario {model.scenario.name!r} is in schedule mode (`safestop compare` sets the mode itself)"
-            )
+            raise self.param_error(
+                f"releases buses by headway and needs `operations.mode = \"headway\"`, but scenario "
+                f"{model.scenario.name!r} is in schedule mode (`safestop compare` sets the mode itself)")
         super().reset(model)
         self.headway_s = max(1, round(self._target if self._target is not None else model.scenario.headway))
         self._history = [{} for _ in range(model.n_buses)]

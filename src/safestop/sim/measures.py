@@ -156,6 +156,11 @@ def summarise(model: PlantModel, tables: dict[str, pd.DataFrame], cost: np.ndarr
     }
     if "boarding_time_s" in tables["departures"]:
         out["totals"]["mean_boarding_time_s"] = _per_boarding(tables["departures"])
+    from safestop.sim.measure_registry import computed
+
+    extra = computed(model, tables)  # the registered measures computed from the tables (none of safestop's own)
+    if extra:
+        out["measures"] = extra
     su = model.scenario.startup
     if su.windowed:
         out["window"] = {"warmup_s": su.warmup_s, "measure_until_s": su.measure_until_s,

@@ -6,18 +6,17 @@ Each policy runs in the operating mode it needs (the holding strategies in headw
 timetable follower in schedule mode; see :meth:`safestop.policies.base.Policy.adapt_scenario`).
 
 Policies are written ``name[:key=value[:key=value...]]`` and separated by commas, for instance
-``baseline,forward-headway:gain=0.5:slack_s=30``. Values are read as integers, reals, ``true`` /
-``false``, or text (``control_stops=1+3``).
+``baseline,forward-headway:gain=0.5:slack_s=30``; each is read and checked by the policy registry
+(:func:`safestop.policies.parse_policy`), as every command reads a policy.
 """
 
 from __future__ import annotations
 
-import inspect
 import os
 import re
 import shlex
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from importlib.metadata import version
 from pathlib import Path
@@ -34,14 +33,13 @@ from safestop.io import atomic_dir, check_out, dumps_json
 from safestop.model.limits import MAX_DURATION_S
 from safestop.model.rules import MAX_HORIZON_S
 from safestop.model.scenario import Scenario, StartupConfig
-from safestop.policies import POLICIES, Policy, make_policy
+from safestop.policies import Policy, has_param, make_policy, parse_policy
 from safestop.reporting.report import Report
 from safestop.sim.service_measures import headway_table
 from safestop.stats import mean_ci, paired_reduction_ci
 
 __all__ = ["METRICS", "CompareResult", "PolicySpec", "compare", "describe_startup", "parse_policies", "with_startup"]
 
-_KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 MAX_RUNS = 1000  # runs (seeds) per policy, the same bound as `reproduce --runs`
 ARRIVALS: tuple[str, ...] = get_args(StartupConfig.model_fields["arrivals"].annotation)  # `--arrivals` choices
 
@@ -64,57 +62,24 @@ class PolicySpec:
         return re.sub(r"[^A-Za-z0-9.=_-]+", "_", self.label.replace(":", "_"))
 
 
-def _value(text: str) -> Any:
-    low = text.lower()
-    if low in ("true", "false"):
-        return low == "true"
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return text
-
-
 def parse_policies(text: str) -> list[PolicySpec]:
-    """Parse ``--policies``; every mistake is a one-line :class:`ConfigError` of field ``policies``."""
+    """Parse ``--policies``; every mistake is a one-line :class:`FieldError` of field ``policies``."""
     specs: list[PolicySpec] = []
     for raw in text.split(","):
         label = raw.strip()
         if not label:
-            raise ConfigError(f": empty policy in {text!r} (separate policies with single commas)",
-                              field="policies")
-        name, *pairs = (p.strip() for p in label.split(":"))
-        if name not in POLICIES:
-            raise ConfigError(f": unknown policy {name!r}; known: {', '.join(sorted(POLICIES))}", field="policies")
-        known = _parameters(POLICIES[name])
-        params: dict[str, Any] = {}
-        for pair in pairs:
-            key, sep, value = pair.partition("=")
-            key = key.strip()
-            if not sep or not _KEY.match(key) or not value.strip():
-                raise ConfigError(f"{label}: parameters are written key=value, got {pair!r}", field="policies")
-            if known is not None and key not in known:
-                raise ConfigError(f"{name}: unknown parameter {key!r}; known: {', '.join(known) or 'none'}",
-                                  field="policies")
-            if key in params:
-                raise ConfigError(f"{label}: parameter {key!r} is given twice", field="policies")
-            params[key] = _value(value.strip())
+            raise FieldError("policies", f": empty policy in {text!r} (separate policies with single commas)")
+        try:
+            name, params = parse_policy(label)
+        except FieldError as exc:
+            raise exc.at("policies") from None
         if any(s.label == label for s in specs):
-            raise ConfigError(f": {label!r} is listed twice", field="policies")
+            raise FieldError("policies", f": {label!r} is listed twice")
         specs.append(PolicySpec(label, name, params))
     slugs = [s.slug for s in specs]
     if len(set(slugs)) != len(slugs):
-        raise ConfigError(": two policies would share a run folder name; make their labels differ", field="policies")
+        raise FieldError("policies", ": two policies would share a run folder name; make their labels differ")
     return specs
-
-
-def _parameters(factory: Callable[..., Policy]) -> list[str] | None:
-    """Keyword parameters of a policy factory, None if it takes any."""
-    sig = inspect.signature(factory)
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in sig.parameters.values()):
-        return None
-    return [n for n, p in sig.parameters.items() if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
 
 
 def _run_spec(scenario: Scenario, spec: PolicySpec, seed: int, duration_s: int | None, timing: bool,
@@ -132,51 +97,33 @@ def _check(specs: list[PolicySpec], scenario: Scenario, seeds: list[int], durati
             validate_all([_run_spec(scenario, spec, seed, duration_s, timing, False, backend, traffic)
                           for seed in seeds])
         except FieldError as exc:
-            if exc.field is not None and exc.field.startswith("policy"):
-                # a parameter by its own name (``horizon_s must be ...``), the policy's own errors as they are
-                name = exc.field.removeprefix("policy.params.")
-                named = name == exc.field or exc.reason.startswith((f"`{name}`", f"{name} "))
-                reason = exc.reason if named else exc.worded({exc.field: name})
-                raise ConfigError(f"{spec.label}: {reason}", field="policies") from None
+            if exc.field == "policy":  # the registry's or the policy's own sentence, about --policies
+                raise exc.at("policies") from None
             raise
     return {s.label: adapt_scenario(scenario, s.make()).operations.mode for s in specs}
 
 
 # --- the measures of the table ---------------------------------------------------------------
-def _route(key: str) -> Callable[[dict[str, Any]], float | None]:
-    return lambda s: s["service"]["route"][key]
+class _Metrics:
+    """Compare's measures as (key, label, getter), read from the measure registry each time.
+
+    A measure registered at run time (:func:`safestop.sim.measure_registry.register_measure`) is a
+    row of the next comparison's table and report.
+    """
+
+    def _rows(self) -> list[tuple[str, str, Callable[[dict[str, Any]], float | None]]]:
+        from safestop.sim.measure_registry import MEASURES
+
+        return [(m.key, m.label, m.value) for m in MEASURES.values() if m.compare]
+
+    def __iter__(self) -> Iterator[tuple[str, str, Callable[[dict[str, Any]], float | None]]]:
+        return iter(self._rows())
+
+    def __len__(self) -> int:
+        return len(self._rows())
 
 
-def _percent(key: str) -> Callable[[dict[str, Any]], float | None]:
-    return lambda s: None if s["service"]["route"][key] is None else 100.0 * s["service"]["route"][key]
-
-
-METRICS: list[tuple[str, str, Callable[[dict[str, Any]], float | None]]] = [
-    ("passenger_seconds", "passenger-seconds waited", lambda s: s["totals"]["passenger_seconds"]),
-    # Beside passenger-seconds and before any on-time figure: riders the buses never served.
-    ("never_picked_up", "riders never picked up by the end of the run", _route("never_picked_up")),
-    ("mean_wait_incl_unserved_s", "mean wait incl. riders never picked up (waits to the end of the run, s)",
-     _route("mean_wait_incl_unserved_s")),
-    ("left_behind", "riders left behind by a departing bus (each once)", _route("left_behind")),
-    ("mean_wait_s", "mean wait of riders picked up (s)", _route("mean_wait_s")),
-    ("awt_s", "average wait from headways, AWT (s)", _route("awt_s")),
-    ("ewt_s", "excess wait, EWT = AWT - SWT (s)", _route("ewt_s")),
-    ("over_5_min_pct", "waited over 5 min (%)", _percent("share_waited_over_5_min")),
-    ("over_10_min_pct", "waited over 10 min (%)", _percent("share_waited_over_10_min")),
-    ("headway_cv_mean", "headway cv, mean over stops", _route("headway_cv_mean")),
-    ("headway_cv_last", "headway cv, last stop", _route("headway_cv_last_stop")),
-    ("bunching_events", "bunching events (headway < H/4)", _route("bunching_events")),
-    ("on_time_pct", "on-time departures, -1/+5 min (%)", _percent("on_time_share")),
-    ("early_pct", "early departures, > 1 min (%)", _percent("early_share")),
-    ("holding_s", "holding at street stops (s)", _route("holding_s")),
-    ("load_mean", "load leaving a stop, mean", _route("load_mean")),
-    ("load_max", "load leaving a stop, max", _route("load_max")),
-    ("left_behind_departures", "left behind, counted at every departure", _route("left_behind_departures")),
-    ("before_schedule", "departures before schedule",
-     lambda s: float(sum(b["departures_before_schedule"] for b in s["buses"]))),
-    ("decision_mean_ms", "decision time, mean (ms)", lambda s: s["decisions"]["mean_ms"]),
-    ("decision_max_ms", "decision time, max (ms)", lambda s: s["decisions"]["max_ms"]),
-]
+METRICS = _Metrics()
 
 
 # --- running ---------------------------------------------------------------------------------
@@ -257,12 +204,14 @@ class CompareResult:
 
     def statistics(self) -> pd.DataFrame:
         """Mean and 95% confidence interval of every metric: ``policy, metric, mean, ci_low, ci_high, runs``."""
+        from safestop.sim.measure_registry import MEASURES
+
         rows = []
         for spec in self.specs:
             runs = self.runs(spec.label)
             for key, _, getter in METRICS:
                 values = [v for v in (getter(r.summary) for r in runs) if v is not None]
-                m, lo, hi = mean_ci(values) if values else (float("nan"),) * 3
+                m, lo, hi = _aggregate(MEASURES[key].aggregate, values)
                 rows.append((spec.label, key, m, lo, hi, len(values)))
         return pd.DataFrame(rows, columns=["policy", "metric", "mean", "ci_low", "ci_high", "runs"])
 
@@ -321,6 +270,18 @@ class CompareResult:
         if kind not in makers:
             raise ValueError(f"kind must be one of {', '.join(makers)}, got {kind!r}")
         return makers[kind](self)
+
+
+def _aggregate(how: str, values: list[float]) -> tuple[float, float, float]:
+    """(value, low, high) of a measure over runs: the mean and its 95% interval, or a sum or maximum (no interval)."""
+    nan = float("nan")
+    if not values:
+        return nan, nan, nan
+    if how == "sum":
+        return float(sum(values)), nan, nan
+    if how == "max":
+        return float(max(values)), nan, nan
+    return mean_ci(values)
 
 
 def _row(stats: pd.DataFrame, metric: str, policy: str) -> tuple[float, float, float]:
@@ -619,8 +580,7 @@ def with_horizon(specs: list[PolicySpec], horizon_s: int | str) -> list[PolicySp
     """Give every look-ahead policy that does not set its own ``horizon_s`` this one (``--horizon``)."""
     out, applied = [], False
     for spec in specs:
-        known = _parameters(POLICIES[spec.name])
-        if "horizon_s" not in spec.params and (known is None or "horizon_s" in known):
+        if "horizon_s" not in spec.params and has_param(spec.name, "horizon_s"):
             spec = PolicySpec(spec.label, spec.name, {**spec.params, "horizon_s": horizon_s})
             applied = True
         out.append(spec)

@@ -17,6 +17,7 @@ import pandas as pd
 
 from safestop.model.plant import PlantModel
 from safestop.model.scenario import Scenario
+from safestop.sim.measure_registry import extra_measures, measure_values
 from safestop.sim.results import RunResult
 from safestop.stats import paired_reduction_ci
 
@@ -65,6 +66,7 @@ class RunDigest:
     visits: pd.DataFrame = field(repr=False)  # the departures table: one row per stop visit
     run_moving_s: np.ndarray = field(repr=False)  # per stop: moving seconds on the run leaving it
     run_in_range_s: np.ndarray = field(repr=False)  # ... of which inside the speed range ud
+    measures: dict[str, float] = field(default_factory=dict)  # the registered measures beyond safestop's own
 
 
 def digest_run(result: RunResult, *, variant: str, label: str, horizon_s: int | None, folder: str,
@@ -94,6 +96,7 @@ def digest_run(result: RunResult, *, variant: str, label: str, horizon_s: int | 
         visits=result.tables["departures"].copy(),
         run_moving_s=np.bincount(segment, minlength=n).astype(np.int64),
         run_in_range_s=np.bincount(segment[inside], minlength=n).astype(np.int64),
+        measures=measure_values(result.summary, extra_measures()),
     )
 
 
@@ -325,7 +328,7 @@ def build_tables(digests: list[RunDigest], scenario: Scenario, fast: Scenario | 
                               **{k: r[k] for k in ("baseline_passenger_s", "controller_passenger_s", "reduction_pct",
                                                    "ci_low_pct", "ci_high_pct")}})
     runs = pd.DataFrame([{"variant": d.variant, "policy": d.label, "seed": d.seed, "folder": d.folder,
-                          "wall_s": d.elapsed_s, "cpu_s": d.cpu_s} for d in digests])
+                          "wall_s": d.elapsed_s, "cpu_s": d.cpu_s, **d.measures} for d in digests])
     queues, queue_curve = _queues(base, ctrl, names, scenario.round_trip_s, label)
     timing = bool(any(float(d.decision_ms.max(initial=0.0)) > 0.0 for d in digests if d.horizon_s is not None))
     return ReproduceTables(

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from safestop.errors import ConfigError, SafestopError, ScenarioError
+from safestop.errors import ConfigError, ScenarioError
 from safestop.experiments.sweep.spec import MAX_RUNS, POLICY_PREFIX, SweepFile, run_key
 from safestop.model.builtin import load_scenario
 from safestop.model.rules import MAX_HORIZON_S
@@ -145,15 +145,18 @@ class _Resolver:
     """Turns parameter assignments into validated scenarios and policy parameters."""
 
     def __init__(self, sweep: SweepFile, base: Scenario, source: str) -> None:
-        from safestop.policies import POLICIES
+        from safestop.errors import FieldError
+        from safestop.policies import policy_class
 
         self.sweep, self.source = sweep, source
         self.base_dump = base.model_dump(mode="json")
         self.policies = {p.name: p for p in sweep.policies}
         for i, spec in enumerate(sweep.policies):
-            if spec.name not in POLICIES:
-                raise ConfigError(f"{source}: `policies[{i}].name` unknown policy {spec.name!r}; "
-                                  f"known: {', '.join(sorted(POLICIES))}")
+            try:
+                policy_class(spec.name)
+            except FieldError as exc:
+                raise ConfigError(f"{source}: `policies[{i}].name` {exc.reason.removeprefix(': ')}",
+                                  path=f"policies[{i}].name") from None
         self.paths: dict[str, list[str | int]] = {}
         self._checked_policies: set[str] = set()
         self._scenarios: dict[str, Scenario] = {}
@@ -194,7 +197,8 @@ class _Resolver:
 
     def policy_params(self, policy: str, assignment: dict[str, Any], where: str) -> dict[str, Any]:
         """Return the policy's fixed parameters with the point's ``policy.<policy>.*`` values applied."""
-        from safestop.policies import make_policy
+        from safestop.errors import FieldError
+        from safestop.policies import check_policy
 
         params = dict(self.policies[policy].params)
         prefix = f"{POLICY_PREFIX}{policy}."
@@ -204,10 +208,9 @@ class _Resolver:
         signature = json.dumps(params, sort_keys=True, default=repr)
         if signature not in self._checked_policies:
             try:
-                make_policy(policy, **params)
-            except SafestopError as exc:
-                detail = str(exc).split(": ", 1)[-1]
-                raise ConfigError(f"{self.source}: {where}: policy {policy!r} with {params}: {detail}") from None
+                check_policy(policy, params)
+            except FieldError as exc:  # the registry's sentence, where in the file it is
+                raise ConfigError(f"{self.source}: {where}: {exc.reason}", path=exc.path) from None
             self._checked_policies.add(signature)
         return params
 
@@ -313,8 +316,8 @@ def _check_run(scenario: Scenario, policy: str, params: dict[str, Any], sweep: S
     try:
         validate(RunSpec.of(scenario, policy, params, seed=sweep.seeds[0], duration_s=duration_s,
                             backend=sweep.backend, traffic=sweep.traffic, record_timing=sweep.record_timing))
-    except FieldError as exc:
-        raise ConfigError(f"{where}: {exc}") from None
+    except FieldError as exc:  # the sentence every command gives, where in the file it is
+        raise ConfigError(f"{where}: {exc.reason if exc.field == 'policy' else exc}", path=exc.path) from None
     checked.add(what)
 def _check_runnable(scenario: Scenario, sweep: SweepFile, source: str, where: str, checked: set[int]) -> None:
     """A point's runs fit in memory and end within the service (unless ``allow_idle``): refused before any run."""

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -35,8 +36,8 @@ __all__ = [
     "write_report",
 ]
 
-# (column, label) of the measures drawn against every swept parameter
-HEADLINE_MEASURES: tuple[tuple[str, str], ...] = (
+# (column, label) of the sweep's own measures drawn against every swept parameter
+_OWN_HEADLINE: tuple[tuple[str, str], ...] = (
     ("passenger_seconds", "passenger-seconds waited"),
     ("never_picked_up", "riders never picked up by the end of the run"),
     ("mean_wait_incl_unserved_s", "mean wait incl. riders never picked up (to the end of the run, s)"),
@@ -52,8 +53,37 @@ HEADLINE_MEASURES: tuple[tuple[str, str], ...] = (
     ("decision_mean_ms", "decision time, mean (ms)"),
     ("decision_max_ms", "decision time, max (ms)"),
 )
-_TABLE_MEASURES = ("passenger_seconds", "never_picked_up", "mean_wait_incl_unserved_s", "left_behind", "mean_wait_s",
-                   "share_in_speed_range", "decision_mean_ms")
+_OWN_TABLE = ("passenger_seconds", "never_picked_up", "mean_wait_incl_unserved_s", "left_behind", "mean_wait_s",
+              "share_in_speed_range", "decision_mean_ms")
+
+
+def _extra() -> list[tuple[str, str]]:
+    """(column, label) of every measure registered beyond safestop's own (the sweep's columns are its own)."""
+    from safestop.sim.measure_registry import extra_measures
+
+    return [(m.key, m.label) for m in extra_measures()]
+
+
+class _Headline:
+    """The measures drawn against every swept parameter, as (column, label).
+
+    The sweep's own, then every measure registered beyond safestop's
+    (:mod:`safestop.sim.measure_registry`), read each time.
+    """
+
+    def __iter__(self) -> Iterator[tuple[str, str]]:
+        return iter([*_OWN_HEADLINE, *_extra()])
+
+    def __len__(self) -> int:
+        return len(_OWN_HEADLINE) + len(_extra())
+
+
+HEADLINE_MEASURES = _Headline()
+
+
+def _table_measures() -> list[str]:
+    """The columns of the aggregates table: the sweep's own, then the registered ones."""
+    return [*_OWN_TABLE, *(key for key, _ in _extra())]
 _STATUS = ("done", "failed", "damaged", "missing")
 REFERENCE_POLICY = "baseline"
 _REDUCTION = "passenger_seconds cut vs baseline (%)"
@@ -99,6 +129,9 @@ def run_measures(summary: dict[str, Any]) -> dict[str, float]:
         row[f"stop{m}_mean_wait_s"] = math.nan if s["wait_s"]["mean"] is None else float(s["wait_s"]["mean"])
         row[f"stop{m}_left_behind"] = float(s["left_behind"])
         row[f"stop{m}_never_picked_up"] = float(s.get("never_picked_up", s["waiting_at_end"]))
+    from safestop.sim.measure_registry import extra_measures, measure_values
+
+    row.update(measure_values(summary, extra_measures()))  # the registered measures beyond safestop's own
     return row
 
 
@@ -245,12 +278,12 @@ def _ci_text(row: pd.Series) -> str:
 
 def _wide(agg: pd.DataFrame, index: list[str]) -> pd.DataFrame:
     """One row per point, one "mean [low, high]" column per measure."""
-    agg = agg[agg["measure"].isin(_TABLE_MEASURES)].copy()
+    agg = agg[agg["measure"].isin(_table_measures())].copy()
     agg["text"] = agg.apply(_ci_text, axis=1)
     wide = agg.pivot_table(index=index, columns="measure", values="text", aggfunc="first", dropna=False)
     seeds = agg.groupby(index, dropna=False)["n"].max().rename("seeds")
     wide = wide.join(seeds).reset_index()
-    return wide[[*index, "seeds", *[m for m in _TABLE_MEASURES if m in wide.columns]]]
+    return wide[[*index, "seeds", *[m for m in _table_measures() if m in wide.columns]]]
 
 
 def paired_reductions(frame: pd.DataFrame, swept: list[str], name: str,
