@@ -19,6 +19,7 @@ from safestop.experiments.reproduce.run import ReproduceConfig
 from safestop.experiments.runner import RunSpec, file_checksums, run, validate, verify_checksums
 from safestop.experiments.sweep.store import ResultStore
 from safestop.model.builtin import load_scenario
+from safestop.policies import make_policy
 
 DURATION = 60
 
@@ -104,9 +105,9 @@ def test_every_command_refuses_a_policy_alike(tmp_path: Path, capsys: pytest.Cap
     scenario = coarse_levels(tmp_path)
     with pytest.raises(FieldError) as info:
         validate(RunSpec.of(load_scenario(str(scenario)), "forward-headway", seed=0, duration_s=DURATION))
-    assert info.value.field == "policy.params.cruise_level"
+    assert info.value.field == "policy" and info.value.path == "policy.params.cruise_level"
     reason = info.value.reason
-    assert "`cruise_level` must be a speed level" in reason
+    assert reason.startswith("forward-headway: `cruise_level` must be a speed level")
     sweep = sweep_file(tmp_path, scenario.name, "forward-headway", {})
     commands = {
         "simulate": ["simulate", "--scenario", str(scenario), "--policy", "forward-headway", "--duration",
@@ -128,14 +129,20 @@ def test_every_command_refuses_a_horizon_alike(tmp_path: Path, capsys: pytest.Ca
     with pytest.raises(FieldError) as info:
         validate(RunSpec.of(builtin_scenario("bellaire"), "lookahead", {"horizon_s": 601}))
     reason = info.value.reason
-    assert info.value.field == "policy.params.horizon_s"
-    assert reason == "must be from 1 to 600 s or 'trip', got 601"
+    assert info.value.field == "policy" and info.value.path == "policy.params.horizon_s"
+    assert reason == "lookahead: `horizon_s` must be from 1 to 600 s or 'trip', got 601"
     sweep = sweep_file(tmp_path, "bellaire", "lookahead", {"horizon_s": 601})
-    for argv in (["simulate", "--policy", "lookahead", "--horizon", "601", "--out", str(tmp_path / "o1")],
+    for argv in (["simulate", "--policy", "lookahead:horizon_s=601", "--out", str(tmp_path / "o1")],
                  ["compare", "--policies", "lookahead:horizon_s=601", "--runs", "2", "--out", str(tmp_path / "o2")],
                  ["sweep", "validate", str(sweep)]):
         code, _, err = cli(argv, capsys)
         assert code == 2 and err.count("\n") == 1 and reason in err, (argv, err)
+    # --horizon sets every look-ahead policy's horizon_s: the flag is refused in the same words
+    bound = reason.removeprefix("lookahead: `horizon_s` ")
+    for argv in (["simulate", "--policy", "lookahead", "--horizon", "601", "--out", str(tmp_path / "o1")],
+                 ["compare", "--policies", "lookahead", "--horizon", "601", "--runs", "2", "--out", str(tmp_path / "o2")]):
+        code, _, err = cli(argv, capsys)
+        assert code == 2 and err == f"safestop: --horizon {bound}\n", (argv, err)
     # reproduce's --horizons flag is read by its own parser first; its settings are checked by the same rule
     with pytest.raises(ConfigError) as refused:
         ReproduceConfig(horizons=(5, 601))
@@ -143,23 +150,64 @@ def test_every_command_refuses_a_horizon_alike(tmp_path: Path, capsys: pytest.Ca
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.toml"]
 
 
+def test_a_bad_parameter_is_the_same_sentence_from_every_command(tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    """The registry's sentence, each command naming the flag (or the file's place) the policy was given in."""
+    with pytest.raises(FieldError) as info:
+        make_policy("lookahead", terminal_cost="bogus")
+    sentence = info.value.reason
+    assert sentence == "lookahead: `terminal_cost` must be 'zero' or 'schedule', got 'bogus'"
+    assert info.value.field == "policy" and info.value.path == "policy.params.terminal_cost"
+    sweep = sweep_file(tmp_path, "bellaire", "lookahead", {"terminal_cost": "bogus"})
+    bad = "lookahead:terminal_cost=bogus"
+    commands = {
+        "simulate": (["simulate", "--policy", bad, "--duration", str(DURATION), "--out", str(tmp_path / "o1")],
+                     f"safestop: --policy {sentence}"),
+        "compare": (["compare", "--scenario", "bellaire", "--policies", f"baseline,{bad}", "--runs", "2",
+                     "--duration", str(DURATION), "--out", str(tmp_path / "o2")], f"safestop: --policies {sentence}"),
+        "sweep plan": (["sweep", "plan", str(sweep), "--no-calibrate"], f"{sentence}"),
+        "rl evaluate --agent": (["rl", "evaluate", "--agent", f"policy:{bad}", "--runs", "2", "--duration",
+                                 str(DURATION), "--out", str(tmp_path / "o3")], f"safestop: --agent {sentence}"),
+        "rl evaluate --background": (["rl", "evaluate", "--agent", "policy:baseline", "--background", bad, "--runs", "2",
+                                      "--duration", str(DURATION), "--out", str(tmp_path / "o4")],
+                                     f"safestop: --background {sentence}"),
+        "rl evaluate --baselines": (["rl", "evaluate", "--agent", "policy:baseline", "--baselines", bad, "--runs", "2",
+                                     "--duration", str(DURATION), "--out", str(tmp_path / "o5")],
+                                    f"safestop: --baselines {sentence}"),
+        "replay": (["replay", "--policy", bad, "--duration", str(DURATION), "--out", str(tmp_path / "o6")],
+                   f"safestop: --policy {sentence}"),
+    }
+    for command, (argv, line) in commands.items():
+        code, _, err = cli(argv, capsys)
+        assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, (command, err)
+        assert err.rstrip("\n").endswith(sentence) and line in err, (command, err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sweep.toml"]  # nothing written
+    # the flag of each: an unknown policy names the option it was given in
+    for argv, flag in ((["rl", "evaluate", "--agent", "policy:nosuch"], "--agent"),
+                       (["rl", "evaluate", "--agent", "policy:baseline", "--background", "nosuch"], "--background")):
+        code, _, err = cli([*argv, "--runs", "2", "--out", str(tmp_path / "o7")], capsys)
+        assert code == 2 and err.startswith(f"safestop: {flag}: unknown policy 'nosuch'; known: baseline"), err
+
+
 def test_errors_name_the_field(tmp_path: Path) -> None:
     sc = builtin_scenario("bellaire")
     cases = [
-        ("teleport", {}, {}, "policy", "unknown policy 'teleport'"),
-        ("baseline", {"gain": 1}, {}, "policy.params.gain", "has no parameter 'gain'"),
-        ("forward-headway", {"gain": 2}, {}, "policy.params.gain", "`gain` must be from 0 to 1"),
-        ("lookahead", {"horizon_s": 601}, {}, "policy.params.horizon_s", "from 1 to 600"),
-        ("baseline", {}, {"seed": -1}, "seed", "non-negative"),
-        ("baseline", {}, {"duration_s": 0}, "duration_s", "positive"),
-        ("baseline", {}, {"backend": "carla"}, "backend", "one of builtin, sumo"),
-        ("baseline", {}, {"traffic": "heavy"}, "traffic", "needs the sumo backend"),
+        ("teleport", {}, {}, "policy", "policy", ": unknown policy 'teleport'"),
+        ("baseline", {"gain": 1}, {}, "policy", "policy.params.gain", "baseline: unknown parameter 'gain'"),
+        ("forward-headway", {"gain": 2}, {}, "policy", "policy.params.gain", "forward-headway: `gain` must be from 0 to 1"),
+        ("lookahead", {"horizon_s": 601}, {}, "policy", "policy.params.horizon_s", "from 1 to 600"),
+        ("baseline", {}, {"seed": -1}, "seed", "seed", "non-negative"),
+        ("baseline", {}, {"duration_s": 0}, "duration_s", "duration_s", "positive"),
+        ("baseline", {}, {"backend": "carla"}, "backend", "backend", "one of builtin, sumo"),
+        ("baseline", {}, {"traffic": "heavy"}, "traffic", "traffic", "needs the sumo backend"),
     ]
-    for policy, params, settings, field, words in cases:
+    for policy, params, settings, field, path, words in cases:
         with pytest.raises(FieldError) as info:  # the spec's own fields at once, the policy by validate()
             validate(RunSpec.of(sc, policy, params, **settings))
-        assert info.value.field == field and words in info.value.reason, (field, str(info.value))
-        assert str(info.value) == f"`{field}` {info.value.reason}" and "--" not in info.value.reason
+        assert info.value.field == field and info.value.path == path, (field, path, str(info.value))
+        assert words in info.value.reason and "--" not in info.value.reason, str(info.value)
+        sep = "" if info.value.reason.startswith(":") else " "
+        assert str(info.value) == f"`{field}`{sep}{info.value.reason}"
 
 
 def test_checksums_find_every_change(tmp_path: Path) -> None:

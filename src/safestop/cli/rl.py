@@ -45,13 +45,14 @@ def evaluate_command(
     """Run an agent and reference policies on the same seeds; write compare's report and tables."""
     from rich.console import Console
 
-    from safestop.errors import ConfigError
+    from safestop.errors import ConfigError, FieldError
     from safestop.experiments.compare.run import _ProgressBar
 
     try:
         from safestop.envs.evaluate import evaluate
     except ImportError as exc:
         raise ConfigError(f"safestop rl needs the rl extra (pip install safestop[rl]): {exc}") from None
+    _check_policies(agent, background, baselines)
     words = ["safestop", "rl", "evaluate", "--agent", agent, "--scenario", scenario, "--baselines", baselines,
              "--runs", str(runs), "--seed", str(seed), "--out", str(out)]
     for flag, value, default in (("--algo", algo, "ppo"), ("--label", label, None), ("--duration", duration, None),
@@ -70,6 +71,8 @@ def evaluate_command(
                           duration_s=duration, backend=backend, traffic=traffic, bus=bus, background=background,
                           timing=timing, out=out, figures=figures, overwrite=overwrite, command=command,
                           progress=bar)
+    except FieldError as exc:  # the references are checked by compare's recipe, which calls them `policies`
+        raise exc.at("baselines") if exc.field == "policies" else exc from None
     finally:
         bar.close()
     from safestop.envs.evaluate import mean_cost_j
@@ -81,3 +84,24 @@ def evaluate_command(
         cost = mean_cost_j(result, spec.label)
         console.print(f"{spec.label:24s} passenger-seconds waited {mean:,.0f}, cost J {cost:,.0f} (means of {runs})")
     console.print(f"wrote {out}: report.html, report.md, tables/, figures/, runs/")
+
+
+def _check_policies(agent: str, background: str, baselines: str) -> None:
+    """Check every policy the command is given by the registry, each error on the option that gave it."""
+    from safestop.errors import FieldError
+    from safestop.experiments.compare.run import parse_policies
+    from safestop.policies import parse_policy
+
+    given = [("background", background)]
+    if agent.startswith("policy:"):
+        given.insert(0, ("agent", agent.removeprefix("policy:")))
+    for field, text in given:
+        try:
+            parse_policy(text)
+        except FieldError as exc:
+            raise exc.at(field) from None
+    if baselines.strip():
+        try:
+            parse_policies(baselines)
+        except FieldError as exc:
+            raise exc.at("baselines") from None
