@@ -9,6 +9,7 @@ docs/architecture.md draws the layers.
 from __future__ import annotations
 
 import ast
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -131,3 +132,54 @@ def test_light_imports_stay_light(statement: str) -> None:
     code = f"import sys; {statement}; print(','.join(sorted(m for m in {heavy_names} if m in sys.modules)))"
     heavy = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert heavy == "", f"`{statement}` imports {heavy}"
+
+
+# --- only the command line speaks of flags --------------------------------------------------------
+# The packages that may name a flag: the command line, and (rewritten in their own changes) the
+# service, the environments and the GTFS importer.
+SPEAK_OF_FLAGS = ("cli", "serve", "envs", "gtfs")
+# Flags of other programs, which safestop passes on: SUMO's and netconvert's command lines.
+OTHER_PROGRAMS = {"plants/sumo/plant.py", "plants/sumo/network.py"}
+_FLAG = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]*")
+
+
+def _docstrings(tree: ast.AST) -> set[int]:
+    """ids of the string constants that are docstrings (they describe, they are not messages)."""
+    found = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef) and node.body:
+            first = node.body[0]
+            if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant):
+                found.add(id(first.value))
+    return found
+
+
+def _flag_literals(path: Path) -> list[str]:
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    skip = _docstrings(tree)
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in skip:
+            out += [f"{node.lineno}: {flag}" for flag in _FLAG.findall(node.value)]
+    return out
+
+
+def test_no_flag_is_named_below_the_command_line() -> None:
+    """Messages below cli/ name fields; only cli/ turns a field into a flag (docs/architecture.md)."""
+    found = []
+    for path in sorted((SRC / "safestop").rglob("*.py")):
+        rel = path.relative_to(SRC / "safestop").as_posix()
+        if rel.split("/")[0] in SPEAK_OF_FLAGS or rel in OTHER_PROGRAMS:
+            continue
+        found += [f"{rel}:{hit}" for hit in _flag_literals(path)]
+    assert not found, f"string literals naming a command-line flag below cli/: {found}"
+
+
+def test_the_flag_scan_finds_a_flag() -> None:
+    """The scan itself: a message naming a flag is found, a docstring or a comment is not."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "m.py"
+        path.write_text('"""Use --out."""\n# --out\nX = f"--out {1} must be new"\nY = "a-b--c"\n', encoding="utf-8")
+        assert _flag_literals(path) == ["3: --out"]

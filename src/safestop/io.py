@@ -169,11 +169,11 @@ def check_out(target: Path | str, command: str, *, overwrite: bool = False, key:
         if overwrite:
             return True
         raise ConfigError(f"{target} holds another sweep ({marker.get('name', 'unnamed')}); choose another folder, "
-                          "or add --overwrite to replace it", field="out")
+                          "or add {overwrite} to replace it", field="out", mentions=("overwrite",))
     if resume or overwrite:
         return True
-    raise ConfigError(f"{target} holds an earlier output of `safestop {command}`; add --overwrite to replace it",
-                      field="out")
+    raise ConfigError(f"{target} holds an earlier output of `safestop {command}`; add {{overwrite}} to replace it",
+                      field="out", mentions=("overwrite",))
 
 
 def check_out_file(path: Path | str, command: str, first_line: str, *, overwrite: bool = False) -> None:
@@ -202,8 +202,8 @@ def check_out_file(path: Path | str, command: str, first_line: str, *, overwrite
         raise ConfigError(f"{path} exists and is not a file that `safestop {command}` wrote; choose a new file",
                           field="out")
     if not overwrite:
-        raise ConfigError(f"{path} holds an earlier output of `safestop {command}`; add --overwrite to replace it",
-                          field="out")
+        raise ConfigError(f"{path} holds an earlier output of `safestop {command}`; add {{overwrite}} to replace "
+                          "it", field="out", mentions=("overwrite",))
 
 
 def _marker_text(command: str, extra: dict[str, Any] | None) -> str:

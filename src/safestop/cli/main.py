@@ -249,7 +249,7 @@ def compare(
     arrivals: Arrivals = None,
 ) -> None:
     """Run several policies on the same seeds; write a report with 95% confidence intervals."""
-    from safestop.experiments.compare.run import run_cli
+    from safestop.cli.compare import run_cli
     from safestop.io import check_out
 
     _runs(runs)
@@ -294,7 +294,22 @@ def reproduce(
     longest = max(plan_tasks(config, sc, span), key=lambda t: t.duration_s)
     check_run_fits(longest.scenario, longest.duration_s, max(config.horizons),
                    runs_at_once=min(workers or os.cpu_count() or 1, 64))
-    run_command(config, out, echo, overwrite=overwrite)
+    run_command(config, out, echo, overwrite=overwrite, command=_reproduce_command(config))
+
+
+def _reproduce_command(config: Any) -> str:
+    """The command that reproduces these results (the output folder left out), for the report."""
+    hs = config.horizons
+    span = f"{hs[0]}-{hs[-1]}" if hs == tuple(range(hs[0], hs[-1] + 1)) else ",".join(map(str, hs))
+    parts = ["safestop reproduce", f"--scenario {config.scenario}", f"--runs {config.runs}", f"--horizons {span}",
+             f"--seed {config.seed_base}"]
+    if config.duration_s is not None:
+        parts.append(f"--duration {config.duration_s}")
+    if config.run_figures != "first":
+        parts.append(f"--figures {config.run_figures}")
+    off = (("--no-timing", config.record_timing), ("--no-sensitivity", config.sensitivity))
+    parts += [flag for flag, on in off if not on]
+    return " ".join(parts)
 
 
 def parse_horizon(text: str) -> int | str:

@@ -70,14 +70,14 @@ class ResumeStore:
             self.root.mkdir(parents=True, exist_ok=True)
             lock = open(self.root / ".lock", "a+", encoding="utf-8")  # noqa: SIM115 - held until close()
         except OSError as exc:
-            raise ConfigError(f"--out: cannot write beside {self.out}: {exc.strerror}") from None
+            raise ConfigError(f": cannot write beside {self.out}: {exc.strerror}", field="out") from None
         try:
             # A POSIX record lock, not flock(): forked workers do not inherit it, so it ends with this
             # process even if a worker outlives it for a moment.
             fcntl.lockf(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
             lock.close()
-            raise ConfigError(f"--out: {self.out} is being written by another running {self.kind}") from None
+            raise ConfigError(f": {self.out} is being written by another running {self.kind}", field="out") from None
         self._lock = lock
         for leftover in self.root.glob(".*"):
             if leftover.name != ".lock":

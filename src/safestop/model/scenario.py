@@ -7,13 +7,12 @@ paper's scenario is built in as ``bellaire``; see :mod:`safestop.model.builtin` 
 from __future__ import annotations
 
 import math
-import re
 import tomllib
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from safestop.errors import ScenarioError
+from safestop.errors import PathValueError, ScenarioError
 from safestop.model import rules
 from safestop.model.distributions import CountDistribution, poisson_pmf
 from safestop.model.rules import EPS, MAX_HORIZON_S
@@ -93,25 +92,27 @@ class RouteConfig(_Model):
         speeds = self.segment_speeds_mps
         if speeds is not None:
             if len(speeds) != len(self.stops):
-                raise ValueError(f"`route.segment_speeds_mps` must have {len(self.stops)} entries (one per segment, "
+                raise PathValueError("route.segment_speeds_mps",
+                                     f"must have {len(self.stops)} entries (one per segment, "
                                  f"the last back to the depot), got {len(speeds)}")
             for i, c in enumerate(speeds):
                 if not (math.isfinite(c) and c > 0.0):
-                    raise ValueError(f"`route.segment_speeds_mps[{i}]` must be a finite speed above 0, got {c:g}")
+                    raise PathValueError(f"route.segment_speeds_mps[{i}]", f"must be a finite speed above 0, got {c:g}")
         if self.stops[0].position_m != 0.0:
-            raise ValueError(f"`route.stops[0].position_m` must be 0 (the depot), got {self.stops[0].position_m:g}")
+            raise PathValueError("route.stops[0].position_m",
+                                 f"must be 0 (the depot), got {self.stops[0].position_m:g}")
         for i, stop in enumerate(self.stops):
             if stop.position_m >= self.loop_length_m:
-                raise ValueError(
-                    f"`route.stops[{i}].position_m` must be below the loop length {self.loop_length_m:g}, "
+                raise PathValueError(
+                    f"route.stops[{i}].position_m", f"must be below the loop length {self.loop_length_m:g}, "
                     f"got {stop.position_m:g}"
                 )
         positions = [s.position_m for s in self.stops] + [self.loop_length_m]
         for i in range(1, len(positions)):
             gap = positions[i] - positions[i - 1]
             if gap <= 2.0 * self.zone_half_width_m:
-                raise ValueError(
-                    f"`route.stops[{i % len(self.stops)}]` must lie more than two zone half-widths "
+                raise PathValueError(
+                    f"route.stops[{i % len(self.stops)}]", f"must lie more than two zone half-widths "
                     f"({2 * self.zone_half_width_m:g} m) after the previous stop, got a gap of {gap:g} m"
                 )
         return self
@@ -127,10 +128,10 @@ class SpeedConfig(_Model):
     def _check_grid(self) -> SpeedConfig:
         n = self.max_level / self.level_step
         if n > 100:
-            raise ValueError(f"`speed.max_level` must be at most 100 steps of speed.level_step, got {n:g} steps")
+            raise PathValueError("speed.max_level", f"must be at most 100 steps of speed.level_step, got {n:g} steps")
         if abs(n - round(n)) > 1e-9 or round(n) < 2:
-            raise ValueError(
-                f"`speed.max_level` must be a multiple of speed.level_step, at least two steps, "
+            raise PathValueError(
+                "speed.max_level", f"must be a multiple of speed.level_step, at least two steps, "
                 f"got {self.max_level:g} and {self.level_step:g}"
             )
         return self
@@ -156,8 +157,8 @@ class TrafficConfig(_Model):
         # The zone check uses max_mps as the largest factor; one below factor_mps would let a fixed
         # factor (never clipped) step over a zone unchecked.
         if self.max_mps is not None and self.max_mps < self.factor_mps:
-            raise ValueError(
-                f"`traffic.max_mps` must be at least traffic.factor_mps {self.factor_mps:g}, got {self.max_mps:g}"
+            raise PathValueError(
+                "traffic.max_mps", f"must be at least traffic.factor_mps {self.factor_mps:g}, got {self.max_mps:g}"
             )
         return self
 
@@ -203,19 +204,19 @@ class TimetableConfig(_Model):
         for n, trip in enumerate(self.trips or []):
             where = f"timetable.trips[{n}]"
             if len(trip.arrival_s) != len(trip.departure_s):
-                raise ValueError(
-                    f"`{where}.arrival_s` and `.departure_s` must have the same length, got "
+                raise PathValueError(
+                    f"{where}.arrival_s", f"and `.departure_s` must have the same length, got "
                     f"{len(trip.arrival_s)} and {len(trip.departure_s)}"
                 )
             if trip.arrival_s[0] < 0:
-                raise ValueError(f"`{where}.arrival_s[0]` must be at least 0, got {trip.arrival_s[0]}")
+                raise PathValueError(f"{where}.arrival_s[0]", f"must be at least 0, got {trip.arrival_s[0]}")
             times = [t for pair in zip(trip.arrival_s, trip.departure_s, strict=True) for t in pair] + [trip.end_s]
             names = [f"{k}[{m}]" for m in range(len(trip.arrival_s)) for k in ("arrival_s", "departure_s")]
             names.append("end_s")
             for i in range(1, len(times)):
                 if times[i] < times[i - 1]:
-                    raise ValueError(
-                        f"`{where}.{names[i]}` must not be before `{names[i - 1]}` ({times[i - 1]} s), got {times[i]}"
+                    raise PathValueError(
+                        f"{where}.{names[i]}", f"must not be before `{names[i - 1]}` ({times[i - 1]} s), got {times[i]}"
                     )
         return self
 
@@ -264,27 +265,28 @@ class DemandConfig(_Model):
         _check_cdf("demand", self.values, self.cdf)
         table = self.hourly_rates_per_h
         if self.kind == "hourly" and not table:
-            raise ValueError("`demand.hourly_rates_per_h` must be given (one row per stop) when demand.kind is hourly")
+            raise PathValueError("demand.hourly_rates_per_h",
+                                 "must be given (one row per stop) when demand.kind is hourly")
         if self.kind != "hourly" and table is not None:
-            raise ValueError(f"`demand.hourly_rates_per_h` needs demand.kind = \"hourly\", got {self.kind!r}")
+            raise PathValueError("demand.hourly_rates_per_h", f"needs demand.kind = \"hourly\", got {self.kind!r}")
         rows = table or []
         hours = len(rows[0]) if rows else 0
         for m, row in enumerate(rows):
             if len(row) != hours or not row:
-                raise ValueError(f"`demand.hourly_rates_per_h[{m}]` must have {hours} hours like row 0, "
+                raise PathValueError(f"demand.hourly_rates_per_h[{m}]", f"must have {hours} hours like row 0, "
                                  f"got {len(row)}")
             for h, rate in enumerate(row):
                 if not (rate >= 0 and math.isfinite(rate)):
-                    raise ValueError(f"`demand.hourly_rates_per_h[{m}][{h}]` must be a rate >= 0, got {rate!r}")
+                    raise PathValueError(f"demand.hourly_rates_per_h[{m}][{h}]", f"must be a rate >= 0, got {rate!r}")
         if self.profile is not None:
             starts = [p[0] for p in self.profile]
             if not self.profile or starts[0] != 0 or starts != sorted(starts):
-                raise ValueError("`demand.profile` must start at 0 s and be sorted by start time")
+                raise PathValueError("demand.profile", "must start at 0 s and be sorted by start time")
             if any(f < 0 for _, f in self.profile):
-                raise ValueError("`demand.profile` factors must be non-negative")
+                raise PathValueError("demand.profile", "factors must be non-negative")
         for m, factor in enumerate(self.stop_scale or []):
             if factor < 0:
-                raise ValueError(f"`demand.stop_scale[{m}]` must be non-negative, got {factor:g}")
+                raise PathValueError(f"demand.stop_scale[{m}]", f"must be non-negative, got {factor:g}")
         return self
 
     def multiplier(self, t_s: int, stop: int) -> float:
@@ -374,10 +376,10 @@ class AlightingConfig(_Model):
         _check_cdf("alighting", self.values, self.cdf)
         for m, p in enumerate(self.share or []):
             if not 0.0 <= p <= 1.0:
-                raise ValueError(f"`alighting.share[{m}]` must be a share from 0 to 1, got {p!r}")
+                raise PathValueError(f"alighting.share[{m}]", f"must be a share from 0 to 1, got {p!r}")
         if self.od is not None:
             if self.share is not None:
-                raise ValueError("`alighting.od` and `alighting.share` must not both be set: the table gives "
+                raise PathValueError("alighting.od", "and `alighting.share` must not both be set: the table gives "
                                  "each rider's destination, the shares a draw per stop")
             _check_od(self.od)
         return self
@@ -445,8 +447,8 @@ class BoardingConfig(_Model):
     def _check_door(self) -> BoardingConfig:
         default = BoardingConfig.model_fields["board_rate_pps"].default
         if self.board_time_s is not None and self.board_rate_pps != default:
-            raise ValueError(
-                f"`boarding.board_rate_pps` must be left at its default {default:g} when boarding.board_time_s "
+            raise PathValueError(
+                "boarding.board_rate_pps", f"must be left at its default {default:g} when boarding.board_time_s "
                 f"is set (board_time_s replaces it), got {self.board_rate_pps:g}"
             )
         return self
@@ -505,8 +507,8 @@ class StartupConfig(_Model):
     @model_validator(mode="after")
     def _check_window(self) -> StartupConfig:
         if self.measure_until_s is not None and self.measure_until_s <= self.warmup_s:
-            raise ValueError(
-                f"`startup.measure_until_s` must be after startup.warmup_s ({self.warmup_s} s), "
+            raise PathValueError(
+                "startup.measure_until_s", f"must be after startup.warmup_s ({self.warmup_s} s), "
                 f"got {self.measure_until_s}"
             )
         return self
@@ -559,8 +561,8 @@ class Scenario(_Model):
         n_stops = len(self.route.stops)
         step = self.speed.level_step * self.max_traffic_mps
         if step > 2.0 * self.route.zone_half_width_m:
-            raise ValueError(
-                f"`traffic.max_mps` times `speed.level_step` ({step:g} m) must fit in a stop zone "
+            raise PathValueError(
+                "traffic.max_mps", f"times `speed.level_step` ({step:g} m) must fit in a stop zone "
                 f"(2 * route.zone_half_width_m = {2 * self.route.zone_half_width_m:g} m)"
             )
         if self.route.segment_speeds_mps is not None:
@@ -569,62 +571,63 @@ class Scenario(_Model):
             for i, c in enumerate(self.route.segment_speeds_mps):
                 step = self.speed.level_step * c * top
                 if step > 2.0 * self.route.zone_half_width_m + EPS:  # EPS: c_s at the bound, give or take rounding
-                    raise ValueError(
-                        f"`route.segment_speeds_mps[{i}]` times `speed.level_step` and the largest relative "
+                    raise PathValueError(
+                        f"route.segment_speeds_mps[{i}]", f"times `speed.level_step` and the largest relative "
                         f"traffic factor ({step:g} m) must fit in a stop zone "
                         f"(2 * route.zone_half_width_m = {2 * self.route.zone_half_width_m:g} m)"
                     )
         if self.traffic.min_mps > self.traffic.factor_mps:
-            raise ValueError("`traffic.min_mps` must not exceed traffic.factor_mps")
+            raise PathValueError("traffic.min_mps", "must not exceed traffic.factor_mps")
         tt = self.timetable
         if tt.run_times_s is not None and len(tt.run_times_s) != n_stops:
-            raise ValueError(
-                f"`timetable.run_times_s` must have {n_stops} entries (one per segment), got {len(tt.run_times_s)}"
+            raise PathValueError(
+                "timetable.run_times_s", f"must have {n_stops} entries (one per segment), got {len(tt.run_times_s)}"
             )
         if tt.trips is None:
             # A run of 0 s (or less) is no schedule a bus can keep, and a round trip of 0 s has no headway.
             for i, run in enumerate(self.run_times):
                 if run < 1 and tt.run_times_s is not None:
-                    raise ValueError(f"`timetable.run_times_s[{i}]` must be at least 1 s, got {run}")
+                    raise PathValueError(f"timetable.run_times_s[{i}]", f"must be at least 1 s, got {run}")
                 if run < 1 and self.route.segment_speeds_mps is not None:
-                    raise ValueError(
-                        f"`route.segment_speeds_mps[{i}]` must give its segment a run time of at least 1 s, "
+                    raise PathValueError(
+                        f"route.segment_speeds_mps[{i}]", f"must give its segment a run time of at least 1 s, "
                         f"got {run} s at {self.route.segment_speeds_mps[i]:g} m/s"
                     )
                 if run < 1:
-                    raise ValueError(
-                        f"`timetable.nominal_speed_mps` must give every segment a run time of at least 1 s, "
+                    raise PathValueError(
+                        "timetable.nominal_speed_mps", f"must give every segment a run time of at least 1 s, "
                         f"got {run} s for segment {i} at {tt.nominal_speed_mps:g} m/s"
                     )
         if self.demand.hourly_rates_per_h is not None and len(self.demand.hourly_rates_per_h) != n_stops:
-            raise ValueError(f"`demand.hourly_rates_per_h` must have {n_stops} rows (one per stop), "
+            raise PathValueError("demand.hourly_rates_per_h", f"must have {n_stops} rows (one per stop), "
                              f"got {len(self.demand.hourly_rates_per_h)}")
         if self.alighting.share is not None and len(self.alighting.share) != n_stops:
-            raise ValueError(f"`alighting.share` must have {n_stops} entries (one per stop), "
+            raise PathValueError("alighting.share", f"must have {n_stops} entries (one per stop), "
                              f"got {len(self.alighting.share)}")
         if self.alighting.od is not None and len(self.alighting.od) != n_stops:
-            raise ValueError(f"`alighting.od` must have {n_stops} rows (one per stop), got {len(self.alighting.od)}")
+            raise PathValueError("alighting.od",
+                                 f"must have {n_stops} rows (one per stop), got {len(self.alighting.od)}")
         if self.demand.stop_scale is not None and len(self.demand.stop_scale) != n_stops:
-            raise ValueError(f"`demand.stop_scale` must have {n_stops} entries, got {len(self.demand.stop_scale)}")
+            raise PathValueError("demand.stop_scale", f"must have {n_stops} entries, got {len(self.demand.stop_scale)}")
         if tt.trips is not None:
             _check_trips(tt, n_stops)
         elif tt.trip_starts_s is None and tt.headway_s is not None and tt.headway_s * tt.buses < self.round_trip_s:
-            raise ValueError(
-                f"`timetable.headway_s` * `timetable.buses` must be at least the round trip "
+            raise PathValueError(
+                "timetable.headway_s", f"* `timetable.buses` must be at least the round trip "
                 f"{self.round_trip_s} s, got {tt.headway_s * tt.buses:g}"
             )
         if tt.trip_starts_s is not None and tt.trip_starts_s != sorted(tt.trip_starts_s):
-            raise ValueError("`timetable.trip_starts_s` must be sorted")
+            raise PathValueError("timetable.trip_starts_s", "must be sorted")
         if tt.trip_starts_s:
             # trip i runs on bus i mod buses: a bus never enters service before 0 s, nor starts a trip
             # before it can be back from its previous one
             starts = tt.trip_starts_s
             if starts[0] < 0:
-                raise ValueError(f"`timetable.trip_starts_s[0]` must be at least 0, got {starts[0]}")
+                raise PathValueError("timetable.trip_starts_s[0]", f"must be at least 0, got {starts[0]}")
             for n in range(tt.buses, len(starts)):
                 if starts[n] - starts[n - tt.buses] < self.round_trip_s:
-                    raise ValueError(
-                        f"`timetable.trip_starts_s[{n}]` must be at least the round trip {self.round_trip_s} s after "
+                    raise PathValueError(
+                        f"timetable.trip_starts_s[{n}]", f"must be at least the round trip {self.round_trip_s} s after "
                         f"trip {n - tt.buses} on the same bus ({starts[n - tt.buses]} s), got {starts[n]}"
                     )
         return self
@@ -715,23 +718,23 @@ def _check_trips(tt: TimetableConfig, n_stops: int) -> None:
     """Explicit trips: one entry per stop, sorted by start, a known bus, no bus on two trips at once."""
     trips = tt.trips or []
     if tt.trip_starts_s is not None:
-        raise ValueError("`timetable.trips` and `timetable.trip_starts_s` must not both be set")
+        raise PathValueError("timetable.trips", "and `timetable.trip_starts_s` must not both be set")
     last_end: dict[int, tuple[int, int]] = {}
     for n, trip in enumerate(trips):
         if len(trip.arrival_s) != n_stops:
-            raise ValueError(
-                f"`timetable.trips[{n}].arrival_s` must have {n_stops} entries (one per stop), "
+            raise PathValueError(
+                f"timetable.trips[{n}].arrival_s", f"must have {n_stops} entries (one per stop), "
                 f"got {len(trip.arrival_s)}"
             )
         if n and trip.arrival_s[0] < trips[n - 1].arrival_s[0]:
-            raise ValueError(f"`timetable.trips` must be sorted by start, trip {n} starts before trip {n - 1}")
+            raise PathValueError("timetable.trips", f"must be sorted by start, trip {n} starts before trip {n - 1}")
         bus = trip.bus if trip.bus is not None else n % tt.buses
         if bus >= tt.buses:
-            raise ValueError(f"`timetable.trips[{n}].bus` must be below timetable.buses {tt.buses}, got {bus}")
+            raise PathValueError(f"timetable.trips[{n}].bus", f"must be below timetable.buses {tt.buses}, got {bus}")
         if bus in last_end and trip.arrival_s[0] < last_end[bus][1]:
             prev = last_end[bus][0]
-            raise ValueError(
-                f"`timetable.trips[{n}]` starts at {trip.arrival_s[0]} s, before bus {bus} ends trip {prev} "
+            raise PathValueError(
+                f"timetable.trips[{n}]", f"starts at {trip.arrival_s[0]} s, before bus {bus} ends trip {prev} "
                 f"at {last_end[bus][1]} s"
             )
         last_end[bus] = (n, trip.end_s)
@@ -741,34 +744,34 @@ def _check_od(od: list[list[float]]) -> None:
     """A square table of counts or shares, downstream on the trip only, every row with a destination."""
     n = len(od)
     if n < 2:
-        raise ValueError(f"`alighting.od` must have one row per stop (at least 2), got {n}")
+        raise PathValueError("alighting.od", f"must have one row per stop (at least 2), got {n}")
     for i, row in enumerate(od):
         if len(row) != n:
-            raise ValueError(
-                f"`alighting.od[{i}]` must have {n} entries, one a stop as the table has rows, got {len(row)}")
+            raise PathValueError(
+                f"alighting.od[{i}]", f"must have {n} entries, one a stop as the table has rows, got {len(row)}")
         for j, x in enumerate(row):
             if not (x >= 0.0 and math.isfinite(x)):
-                raise ValueError(f"`alighting.od[{i}][{j}]` must be a count or share >= 0, got {x:g}")
+                raise PathValueError(f"alighting.od[{i}][{j}]", f"must be a count or share >= 0, got {x:g}")
             if 0 < j <= i and x > 0.0:
                 downstream = f"stops {i + 1} to {n - 1} or the depot 0" if i + 1 < n else "the depot 0"
-                raise ValueError(
-                    f"`alighting.od[{i}][{j}]` must be 0: a rider boarding at stop {i} alights downstream on its "
+                raise PathValueError(
+                    f"alighting.od[{i}][{j}]", f"must be 0: a rider boarding at stop {i} alights downstream on its "
                     f"trip ({downstream}), got {x:g}")
         if sum(row) <= 0.0:
-            raise ValueError(
-                f"`alighting.od[{i}]` must have a positive sum: give the riders boarding at stop {i} a destination "
+            raise PathValueError(
+                f"alighting.od[{i}]", f"must have a positive sum: give the riders boarding at stop {i} a destination "
                 f"(if nobody boards there, put 1 in column 0, the depot)")
 
 
 def _check_cdf(section: str, values: list[int], cdf: list[float]) -> None:
     if len(values) != len(cdf) or not values:
-        raise ValueError(f"`{section}.values` and `{section}.cdf` must have the same, non-zero length")
+        raise PathValueError(f"{section}.values", f"and `{section}.cdf` must have the same, non-zero length")
     if any(v < 0 for v in values):
-        raise ValueError(f"`{section}.values` must be non-negative counts")
+        raise PathValueError(f"{section}.values", "must be non-negative counts")
     if any(b < a for a, b in zip(cdf, cdf[1:], strict=False)) or cdf[0] < 0:
-        raise ValueError(f"`{section}.cdf` must be non-decreasing from at least 0")
+        raise PathValueError(f"{section}.cdf", "must be non-decreasing from at least 0")
     if not math.isclose(cdf[-1], 1.0, abs_tol=1e-9):
-        raise ValueError(f"`{section}.cdf` must end at 1, got {cdf[-1]:g}")
+        raise PathValueError(f"{section}.cdf", f"must end at 1, got {cdf[-1]:g}")
 
 
 # pydantic's error types in the words of a scenario's reader (its own messages speak of "Input"
@@ -822,12 +825,11 @@ def error_location(loc: tuple[int | str, ...]) -> str:
 
 
 def validation_error_path(exc: ValidationError) -> str:
-    """The dotted path of the field the first error is about (our own checks name it in backquotes)."""
+    """The dotted path of the field the first error is about (our own checks carry it as data)."""
     err = exc.errors(include_url=False)[0]
-    if err["type"] == "value_error":
-        found = re.search(r"`([^`]+)`", str(err["msg"]))
-        if found:
-            return found.group(1)
+    raised = (err.get("ctx") or {}).get("error")
+    if isinstance(raised, PathValueError):
+        return raised.path
     return error_location(tuple(err["loc"]))
 
 

@@ -300,7 +300,7 @@ def _claims_table(t: ReproduceTables) -> pd.DataFrame:
             "agrees?": "yes" if over == 0 else "mostly: the slow ones are waits for a core (see Decision time)"})
     else:
         rows.append({"the paper": f"every decision under {PAPER_DECISION_MS:g} ms",
-                     "what we find": "not measured (--no-timing)", "agrees?": "-"})
+                     "what we find": "not measured (timing off)", "agrees?": "-"})
     stops = t.waiting[t.waiting["name"] != ALL]
     lo, hi = float(stops["reduction_pct"].min()), float(stops["reduction_pct"].max())
     total = float(t.waiting[t.waiting["name"] == ALL]["reduction_pct"].iloc[0])
@@ -404,7 +404,7 @@ def write_report(folder: Path, t: ReproduceTables, manifest: dict[str, Any]) -> 
                  "and CPU time; box: quartiles, whiskers: 1st to 99th percentile, dots: the rest; dashed: the "
                  "paper's 10 ms.")
     else:
-        r.text("Decision times were not recorded (`--no-timing`).")
+        r.text("Decision times were not recorded (the runs were made with timing off).")
 
     r.heading("Waiting passengers: area under the curve per stop")
     r.table("waiting", t.waiting, f"Passenger-seconds waited a run (mean over {len(t.seeds)} seeds), baseline and "

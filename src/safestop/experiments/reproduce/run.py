@@ -276,14 +276,19 @@ def _execute(tasks: list[RunTask], store: ResumeStore, workers: int, warm_horizo
     return [digests[i] for i in range(len(tasks))]
 
 
+LIBRARY_COMMAND = "safestop.experiments.reproduce.run.reproduce(config) with the settings below"
+
+
 def reproduce(config: ReproduceConfig, out: Path | str, *, progress: ProgressHook | None = None,
-              echo: Callable[[str], None] | None = None, overwrite: bool = False) -> ReproduceOutcome:
+              echo: Callable[[str], None] | None = None, overwrite: bool = False,
+              command: str = LIBRARY_COMMAND) -> ReproduceOutcome:
     """Run the experiment and write its folder atomically: the runs, the report, its tables and figures.
 
     Every run is kept as it finishes (:mod:`safestop.experiments.resume`), so a reproduction that
     is killed or interrupted resumes where it stopped when run again with the same settings.
     ``echo`` is told how many runs an earlier, interrupted reproduction had finished. ``out`` must
     be new, empty, or an earlier reproduction and ``overwrite`` (:func:`safestop.io.check_out`).
+    ``command`` is what the report says made it (the command line gives its own words).
     """
     from safestop.experiments.reproduce.report import write_report
     from safestop.experiments.reproduce.tables import build_tables
@@ -316,10 +321,10 @@ def reproduce(config: ReproduceConfig, out: Path | str, *, progress: ProgressHoo
                 tables.retimed = retime_slowest(tasks, digests)
             load = (load_before, _load_average())
             run_wall_s = time.perf_counter() - started
-            write_report(tmp, tables, _manifest(config, scenario, fast, duration, featured, workers, run_wall_s,
-                                                load, tasks))
+            write_report(tmp, tables, _manifest(config, command, scenario, fast, duration, featured, workers,
+                                                run_wall_s, load, tasks))
             wall_s = time.perf_counter() - started
-            manifest = _manifest(config, scenario, fast, duration, featured, workers, wall_s, load, tasks)
+            manifest = _manifest(config, command, scenario, fast, duration, featured, workers, wall_s, load, tasks)
             (tmp / MANIFEST).write_text(dumps_json(manifest), encoding="utf-8")
     except BaseException:
         store.close()
@@ -351,12 +356,12 @@ def _load_average() -> float | None:
         return None
 
 
-def _manifest(config: ReproduceConfig, scenario: Scenario, fast: Scenario | None, duration: int, featured: int,
-              workers: int, wall_s: float, load: tuple[float | None, float | None],
+def _manifest(config: ReproduceConfig, command: str, scenario: Scenario, fast: Scenario | None, duration: int,
+              featured: int, workers: int, wall_s: float, load: tuple[float | None, float | None],
               tasks: list[RunTask]) -> dict[str, object]:
     settings = {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(config).items()}
     return {
-        "command": command_line(config),
+        "command": command,
         "settings": {**settings, "duration_s": duration, "workers": workers},
         "scenario": scenario.name,
         "featured_horizon_s": featured,
@@ -368,21 +373,6 @@ def _manifest(config: ReproduceConfig, scenario: Scenario, fast: Scenario | None
         "load_average": {"before": load[0], "after": load[1], "cores": os.cpu_count()},
         "runs": [t.folder for t in tasks],
     }
-
-
-def command_line(config: ReproduceConfig) -> str:
-    """Return the command that reproduces these results (the output folder left out)."""
-    hs = config.horizons
-    span = f"{hs[0]}-{hs[-1]}" if hs == tuple(range(hs[0], hs[-1] + 1)) else ",".join(map(str, hs))
-    parts = ["safestop reproduce", f"--scenario {config.scenario}", f"--runs {config.runs}", f"--horizons {span}",
-             f"--seed {config.seed_base}"]
-    if config.duration_s is not None:
-        parts.append(f"--duration {config.duration_s}")
-    if config.run_figures != "first":
-        parts.append(f"--figures {config.run_figures}")
-    off = (("--no-timing", config.record_timing), ("--no-sensitivity", config.sensitivity))
-    parts += [flag for flag, on in off if not on]
-    return " ".join(parts)
 
 
 @contextmanager
@@ -432,7 +422,7 @@ def _terminal_progress(label: str) -> Iterator[ProgressHook]:
 
 
 def run_command(config: ReproduceConfig, out: Path, echo: Callable[[str], None], *,
-                overwrite: bool = False) -> ReproduceOutcome:
+                overwrite: bool = False, command: str = LIBRARY_COMMAND) -> ReproduceOutcome:
     """Do what ``safestop reproduce`` does: run with a progress bar, then say where the report is.
 
     Ctrl-C stops the workers and prints one line (exit status 130); the finished runs are kept
@@ -452,7 +442,7 @@ def run_command(config: ReproduceConfig, out: Path, echo: Callable[[str], None],
     echo(f"reproducing on {scenario.name}: {len(tasks)} runs on {workers} worker(s), {duration} s each{extra}")
     try:
         with _terminal_progress("runs") as hook:
-            outcome = reproduce(config, out, progress=hook, echo=echo, overwrite=overwrite)
+            outcome = reproduce(config, out, progress=hook, echo=echo, overwrite=overwrite, command=command)
     except KeyboardInterrupt:
         Console(stderr=True).print(f"safestop: interrupted; the finished runs are kept in {resume_folder(out)}: "
                                    "run the same command again to resume", highlight=False, soft_wrap=True)

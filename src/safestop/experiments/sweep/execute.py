@@ -203,17 +203,19 @@ class DistributedBackend:
 def check_backend_options(scheduler: str | None, workers: int | None) -> None:
     """Refuse a bad ``--scheduler`` / ``--workers`` pair (before anything is written or started)."""
     if workers is not None and (isinstance(workers, bool) or workers < 1):
-        raise ConfigError(f"--workers must be a positive number of worker processes, got {workers!r}")
+        raise ConfigError(f"must be a positive number of worker processes, got {workers!r}", field="workers")
     if scheduler == SYNCHRONOUS:
         if workers not in (None, 1):
-            raise ConfigError("--workers cannot be combined with --scheduler synchronous (it runs in this process)")
+            raise ConfigError("cannot be combined with {scheduler} synchronous (it runs in this process)",
+                              field="workers", mentions=("scheduler",))
         return
     if scheduler is not None:
         if workers is not None:
-            raise ConfigError("--workers cannot be combined with --scheduler: the cluster brings its own workers")
+            raise ConfigError("cannot be combined with {scheduler}: the cluster brings its own workers",
+                              field="workers", mentions=("scheduler",))
         if not _ADDRESS.match(scheduler):
-            raise ConfigError(f"--scheduler must be an address like tcp://HOST:PORT or 'synchronous', "
-                              f"got {scheduler!r}")
+            raise ConfigError(f"must be an address like tcp://HOST:PORT or 'synchronous', got {scheduler!r}",
+                              field="scheduler")
 
 
 @contextmanager
@@ -232,7 +234,7 @@ def open_backend(scheduler: str | None = None, workers: int | None = None) -> It
         try:
             client = Client(scheduler, timeout="15s", set_as_default=False)
         except (OSError, TimeoutError) as exc:
-            raise ConfigError(f"--scheduler: cannot connect to {scheduler}: {exc}") from None
+            raise ConfigError(f": cannot connect to {scheduler}: {exc}", field="scheduler") from None
         with client:
             _check_workers(client, scheduler)
             yield DistributedBackend(client, f"Dask cluster at {scheduler}")
@@ -279,16 +281,16 @@ def _check_workers(client: Any, address: str) -> None:
     try:
         client.wait_for_workers(1, timeout=60)
     except TimeoutError:
-        raise ConfigError(f"--scheduler: {address} has no workers (waited 60 s)") from None
+        raise ConfigError(f": {address} has no workers (waited 60 s)", field="scheduler") from None
     ours = version("safestop")
     try:
         theirs = client.run(_prepare_worker)
     except Exception as exc:  # noqa: BLE001 - whatever the worker raised, the cluster is unusable
-        raise ConfigError(f"--scheduler: the workers of {address} cannot import safestop: {exc}") from None
+        raise ConfigError(f": the workers of {address} cannot import safestop: {exc}", field="scheduler") from None
     wrong = {w: v for w, v in theirs.items() if v != ours}
     if wrong:
         worker, theirs_v = next(iter(wrong.items()))
-        raise ConfigError(f"--scheduler: worker {worker} runs safestop {theirs_v}, this is {ours}")
+        raise ConfigError(f": worker {worker} runs safestop {theirs_v}, this is {ours}", field="scheduler")
 
 
 # --- the sweep ----------------------------------------------------------------------------------

@@ -340,9 +340,8 @@ def write_report(folder: Path | str, out: Path | str | None = None, *, overwrite
     )
     if counts.get("failed", 0) or counts.get("missing", 0) or counts.get("damaged", 0):
         report.note("Some runs are failed, damaged or missing: aggregates are over the finished runs only (a damaged "
-                    "run's files fail their checksums, so it is not read). `safestop sweep run FILE --out DIR` runs "
-                    "damaged and missing runs again, "
-                    "with `--retry-failed` the failed ones too.")
+                    "run's files fail their checksums, so it is not read). `safestop sweep run` into the same folder "
+                    "runs damaged and missing runs again, and the failed ones too when told to retry them.")
     report.text("Every run's measures are in `runs.parquet` / `runs.csv` (one row per run); the mean and "
                 "95% interval over seeds per parameter point, policy and measure in `aggregates.parquet` / "
                 "`aggregates.csv`.")

@@ -40,7 +40,7 @@ from typing import Annotated, Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from safestop.errors import ConfigError
+from safestop.errors import ConfigError, PathValueError
 from safestop.io import read_input_file
 from safestop.model.limits import MAX_DURATION_S
 from safestop.model.scenario import format_validation_error, validation_error_path
@@ -75,9 +75,9 @@ class _Model(BaseModel):
 def _check_finite(where: str, value: Any) -> None:
     """Refuse inf, nan and integers beyond 64 bits anywhere in a free-form value (a policy parameter)."""
     if isinstance(value, float) and not math.isfinite(value):
-        raise ValueError(f"`{where}` must be a finite number, got {value}")
+        raise PathValueError(f"{where}", f"must be a finite number, got {value}")
     if isinstance(value, int) and not isinstance(value, bool) and abs(value) > MAX_SEED:
-        raise ValueError(f"`{where}` must be an integer of at most 19 digits, got one of {len(str(abs(value)))}")
+        raise PathValueError(f"{where}", f"must be an integer of at most 19 digits, got one of {len(str(abs(value)))}")
     if isinstance(value, dict):
         for key, item in value.items():
             _check_finite(f"{where}.{key}", item)
@@ -136,13 +136,13 @@ class ParamDistribution(_Model):
         kind = given[0]
         if kind == "choice":
             if not self.choice:
-                raise ValueError("`choice` must list at least one value")
+                raise PathValueError("choice", "must list at least one value")
             return self
         lo, hi = getattr(self, kind)
         if not (math.isfinite(lo) and math.isfinite(hi)) or (hi < lo if kind == "integers" else hi <= lo):
-            raise ValueError(f"`{kind}` must be [low, high] with low below high, got [{lo:g}, {hi:g}]")
+            raise PathValueError(f"{kind}", f"must be [low, high] with low below high, got [{lo:g}, {hi:g}]")
         if kind == "loguniform" and lo <= 0:
-            raise ValueError(f"`loguniform` bounds must be positive, got [{lo:g}, {hi:g}]")
+            raise PathValueError("loguniform", f"bounds must be positive, got [{lo:g}, {hi:g}]")
         return self
 
     def draw(self, rng: np.random.Generator) -> Any:
@@ -169,7 +169,7 @@ class RandomBlock(_Model):
     @classmethod
     def _not_empty(cls, value: dict[str, ParamDistribution]) -> dict[str, ParamDistribution]:
         if not value:
-            raise ValueError("`params` must name at least one parameter")
+            raise PathValueError("params", "must name at least one parameter")
         return value
 
 
@@ -213,9 +213,9 @@ class SweepFile(_Model):
     @classmethod
     def _check_seeds(cls, value: list[int]) -> list[int]:
         if any(s < 0 for s in value):
-            raise ValueError(f"`seeds` must be non-negative integers, got {min(value)}")
+            raise PathValueError("seeds", f"must be non-negative integers, got {min(value)}")
         if len(set(value)) != len(value):
-            raise ValueError("`seeds` must not repeat a seed")
+            raise PathValueError("seeds", "must not repeat a seed")
         return value
 
     @field_validator("grid", "random", mode="before")
@@ -238,14 +238,14 @@ class SweepFile(_Model):
     def _check_blocks(self) -> SweepFile:
         for i, block in enumerate(self.grid):
             if not block:
-                raise ValueError(f"`grid[{i}]` is empty: it must name at least one parameter")
+                raise PathValueError(f"grid[{i}]", "is empty: it must name at least one parameter")
             for name, values in block.items():
                 _check_grid_values(f"grid[{i}].{name}", values)
                 _check_finite(f"grid[{i}].{name}", values)
         _check_finite("set", self.overrides)
         names = [p.name for p in self.policies]
         if len(set(names)) != len(names):
-            raise ValueError("`policies` must not repeat a policy (sweep its parameters instead)")
+            raise PathValueError("policies", "must not repeat a policy (sweep its parameters instead)")
         return self
 
 
@@ -255,15 +255,15 @@ def _check_grid_values(where: str, values: Any) -> None:
         factors = values.get("times")
         if set(values) != {"times"} or not isinstance(factors, list) or not factors or not all(
                 isinstance(f, int | float) and not isinstance(f, bool) for f in factors):
-            raise ValueError(f"`{where}` must be a list of values or {{ times = [factors of the base value] }}, "
+            raise PathValueError(f"{where}", f"must be a list of values or {{ times = [factors of the base value] }}, "
                              f"got {values!r}")
         return
     if not isinstance(values, list):
-        raise ValueError(f"`{where}` must be a list of values or {{ times = [factors] }}, got {values!r}")
+        raise PathValueError(f"{where}", f"must be a list of values or {{ times = [factors] }}, got {values!r}")
     if not values:
-        raise ValueError(f"`{where}` must list at least one value")
+        raise PathValueError(f"{where}", "must list at least one value")
     if len(values) > 10_000:
-        raise ValueError(f"`{where}` must list at most 10000 values, got {len(values)}")
+        raise PathValueError(f"{where}", f"must list at most 10000 values, got {len(values)}")
 
 
 def builtin_sweep_text(name: str) -> str:

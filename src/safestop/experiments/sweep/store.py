@@ -176,7 +176,7 @@ class ResultStore:
         path = self.root / "plan.json"
         if not path.is_file():
             raise ConfigError(f"{self.root} is not a sweep result folder (no plan.json); "
-                              "write one with `safestop sweep run FILE --out DIR`")
+                              "write one with `safestop sweep run`")
         try:
             return json.loads(path.read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError) as exc:

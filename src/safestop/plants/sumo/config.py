@@ -13,7 +13,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from safestop.errors import ConfigError
+from safestop.errors import ConfigError, PathValueError
 from safestop.model.scenario import format_validation_error
 
 __all__ = ["TRAFFIC_PRESETS", "BackgroundTraffic", "load_traffic"]
@@ -39,12 +39,12 @@ class BackgroundTraffic(BaseModel):
     @model_validator(mode="after")
     def _check(self) -> BackgroundTraffic:
         if self.signals and self.signal_green_s + 3 >= self.signal_cycle_s:
-            raise ValueError(
-                f"`signal_green_s` plus 3 s amber must be below signal_cycle_s {self.signal_cycle_s}, "
+            raise PathValueError(
+                "signal_green_s", f"plus 3 s amber must be below signal_cycle_s {self.signal_cycle_s}, "
                 f"got {self.signal_green_s}"
             )
         if self.bus_lane and self.lanes < 2 and self.cars_per_hour > 0:
-            raise ValueError("`bus_lane` needs `lanes` of at least 2 when there are cars (the cars need a lane)")
+            raise PathValueError("bus_lane", "needs `lanes` of at least 2 when there are cars (the cars need a lane)")
         return self
 
     @property
