@@ -37,9 +37,10 @@ def test_parse_policies_reads_names_parameters_and_types() -> None:
 
 @pytest.mark.parametrize(("text", "match"), [
     ("baseline,bogus", r"^--policies: unknown policy 'bogus'; known: baseline, "),
-    ("forward-headway:gian=0.5", r"^--policies forward-headway: unknown parameter 'gian'; known: gain, slack_s"),
+    ("forward-headway:gian=0.5",
+     r"^--policies forward-headway: unknown parameter 'gian'; known: cruise_level, control_stops, gain, slack_s"),
     ("baseline:horizon_s=5", r"^--policies baseline: unknown parameter 'horizon_s'; known: none$"),
-    ("two-way:gain", r"^--policies two-way:gain: parameters are written key=value, got 'gain'$"),
+    ("two-way:gain", r"^--policies two-way: parameters are written key=value, got 'gain'$"),
     ("two-way:gain=", r"parameters are written key=value"),
     ("two-way:gain=1:gain=2", r"parameter 'gain' is given twice"),
     ("baseline,,two-way", r"^--policies: empty policy"),
@@ -54,9 +55,9 @@ def test_parse_policies_errors_are_one_line(text: str, match: str) -> None:
 
 
 @pytest.mark.parametrize(("text", "match"), [
-    ("forward-headway:gain=2", r"^--policies forward-headway:gain=2: `gain` must be from 0 to 1, got 2$"),
-    ("two-way:control_stops=0", r"^--policies two-way:control_stops=0: `control_stops` must be street stops"),
-    ("lookahead:horizon_s=900", r"^--policies lookahead:horizon_s=900: horizon_s must be from 1 to 600"),
+    ("forward-headway:gain=2", r"^--policies forward-headway: `gain` must be from 0 to 1, got 2$"),
+    ("two-way:control_stops=0", r"^--policies two-way: `control_stops` must be street stops"),
+    ("lookahead:horizon_s=900", r"^--policies lookahead: `horizon_s` must be from 1 to 600 s or 'trip', got 900$"),
 ])
 def test_bad_values_fail_before_any_run(tmp_path: Path, text: str, match: str) -> None:
     with pytest.raises(ConfigError) as info:
@@ -207,7 +208,7 @@ def test_cli_compare_writes_the_report(tmp_path: Path, capsys: pytest.CaptureFix
 @pytest.mark.parametrize(("args", "message"), [
     (["--policies", "baseline,bogus"], "safestop: --policies: unknown policy 'bogus'"),
     (["--policies", "two-way:gian=1"], "safestop: --policies two-way: unknown parameter 'gian'"),
-    (["--policies", "two-way:gain=-1"], "safestop: --policies two-way:gain=-1: `gain` must be from 0 to 1"),
+    (["--policies", "two-way:gain=-1"], "safestop: --policies two-way: `gain` must be from 0 to 1, got -1"),
     (["--scenario", "nowhere.toml"], "safestop: scenario 'nowhere.toml' is neither a built-in"),
     (["--runs", "0"], "safestop: --runs must be from 2 to 1000 (a 95% confidence interval needs two runs), got 0"),
 ])

@@ -140,7 +140,8 @@ def test_every_command_refuses_a_horizon_alike(tmp_path: Path, capsys: pytest.Ca
     # --horizon sets every look-ahead policy's horizon_s: the flag is refused in the same words
     bound = reason.removeprefix("lookahead: `horizon_s` ")
     for argv in (["simulate", "--policy", "lookahead", "--horizon", "601", "--out", str(tmp_path / "o1")],
-                 ["compare", "--policies", "lookahead", "--horizon", "601", "--runs", "2", "--out", str(tmp_path / "o2")]):
+                 ["compare", "--policies", "lookahead", "--horizon", "601", "--runs", "2",
+                  "--out", str(tmp_path / "o2")]):
         code, _, err = cli(argv, capsys)
         assert code == 2 and err == f"safestop: --horizon {bound}\n", (argv, err)
     # reproduce's --horizons flag is read by its own parser first; its settings are checked by the same rule
@@ -168,8 +169,8 @@ def test_a_bad_parameter_is_the_same_sentence_from_every_command(tmp_path: Path,
         "sweep plan": (["sweep", "plan", str(sweep), "--no-calibrate"], f"{sentence}"),
         "rl evaluate --agent": (["rl", "evaluate", "--agent", f"policy:{bad}", "--runs", "2", "--duration",
                                  str(DURATION), "--out", str(tmp_path / "o3")], f"safestop: --agent {sentence}"),
-        "rl evaluate --background": (["rl", "evaluate", "--agent", "policy:baseline", "--background", bad, "--runs", "2",
-                                      "--duration", str(DURATION), "--out", str(tmp_path / "o4")],
+        "rl evaluate --background": (["rl", "evaluate", "--agent", "policy:baseline", "--background", bad,
+                                      "--runs", "2", "--duration", str(DURATION), "--out", str(tmp_path / "o4")],
                                      f"safestop: --background {sentence}"),
         "rl evaluate --baselines": (["rl", "evaluate", "--agent", "policy:baseline", "--baselines", bad, "--runs", "2",
                                      "--duration", str(DURATION), "--out", str(tmp_path / "o5")],
@@ -194,7 +195,8 @@ def test_errors_name_the_field(tmp_path: Path) -> None:
     cases = [
         ("teleport", {}, {}, "policy", "policy", ": unknown policy 'teleport'"),
         ("baseline", {"gain": 1}, {}, "policy", "policy.params.gain", "baseline: unknown parameter 'gain'"),
-        ("forward-headway", {"gain": 2}, {}, "policy", "policy.params.gain", "forward-headway: `gain` must be from 0 to 1"),
+        ("forward-headway", {"gain": 2}, {}, "policy", "policy.params.gain",
+         "forward-headway: `gain` must be from 0 to 1"),
         ("lookahead", {"horizon_s": 601}, {}, "policy", "policy.params.horizon_s", "from 1 to 600"),
         ("baseline", {}, {"seed": -1}, "seed", "seed", "non-negative"),
         ("baseline", {}, {"duration_s": 0}, "duration_s", "duration_s", "positive"),

@@ -280,8 +280,8 @@ def test_bus_lane_keeps_buses_clear_of_cars() -> None:
 
 
 def test_comparison_table_puts_the_controller_beside_the_baseline(tmp_path: Path) -> None:
-    from safestop.experiments.sumo_compare import compare_on_sumo, comparison_markdown
     from safestop.cli.sumo_compare import main as compare_main
+    from safestop.experiments.sumo_compare import compare_on_sumo, comparison_markdown
 
     runs = compare_on_sumo("bellaire", ["none"], [0, 1], controller=CONTROLLER, duration_s=300)
     assert len(runs) == 4 and set(runs["policy"]) == {"baseline", CONTROLLER}

@@ -225,5 +225,5 @@ def describe_params(cls: type[PolicyParams]) -> list[ParamInfo]:
     for f in dataclasses.fields(cls):
         spec = _spec(f)
         bounds = _number_bounds(spec)
-        out.append(ParamInfo(f.name, spec.kind or _type_text(hints[f.name]), f.default, bounds, spec.help))
+        out.append(ParamInfo(f.name, _type_text(hints[f.name]), f.default, bounds, spec.help))
     return out
