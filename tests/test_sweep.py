@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +29,7 @@ from safestop.experiments.sweep.plan import plan_sweep
 from safestop.experiments.sweep.report import paired_reductions, runs_table, write_report
 from safestop.experiments.sweep.spec import SweepFile, run_key
 from safestop.experiments.sweep.store import ResultStore
-from safestop.policies import POLICIES, TimetablePolicy
+from safestop.policies import POLICIES, PolicyParams, TimetablePolicy, param, register_policy
 from safestop.stats import mean_ci
 
 SMALL = """
@@ -162,13 +163,11 @@ def test_policy_parameters_apply_to_their_policy_only(tmp_path: Path) -> None:
 
         name = "tunable"
 
-        def __init__(self, gain: float = 1.0) -> None:
-            super().__init__()
-            if gain <= 0:
-                raise ConfigError(f"gain must be positive, got {gain}")
-            self.gain = gain
+        @dataclass(frozen=True)
+        class Params(PolicyParams):
+            gain: float = param(1.0, "a dummy gain", low=0.0, low_open=True)
 
-    POLICIES["tunable"] = Tunable
+    register_policy(Tunable)
     try:
         text = """
 name = "p"
@@ -185,7 +184,7 @@ duration_s = 60
         assert [r.params for r in tunable] == [{"gain": 1.0}, {"gain": 3.0}]
         assert {r.point["policy.tunable.gain"] for r in plan.slots if r.policy == "baseline"} == {None}
         bad = write_sweep(tmp_path, text.replace("[1.0, 3.0]", "[1.0, -1.0]"), "bad.toml")
-        with pytest.raises(ConfigError, match=r"policy 'tunable' with \{'gain': -1.0\}: gain must be positive"):
+        with pytest.raises(ConfigError, match=r"point 1: tunable: `gain` must be above 0, got -1$"):
             load_plan(bad)
     finally:
         del POLICIES["tunable"]
@@ -213,7 +212,7 @@ BAD_FILES = [
     ('[[grid]]\n"costs.a1" = [1.0]', r"unknown parameter `costs.a1` \(sections are name, description, route"),
     ('[[grid]]\n"route.stops.9.dwell_s" = [1]', r"unknown parameter `route.stops.9.dwell_s`: `route.stops` is a list"),
     ('[[grid]]\n"policy.nope.x" = [1]', r"'nope' is not one of the sweep's policies \(baseline\)"),
-    ('[[grid]]\n"policy.baseline.x" = [1]', r"policy 'baseline' with \{'x': 1\}"),
+    ('[[grid]]\n"policy.baseline.x" = [1]', r"`grid\[0\]` point 0: baseline: unknown parameter 'x'; known: none$"),
     ("[grid]", r"`grid\[0\]` is empty: it must name at least one parameter"),
     ('[[grid]]\n"cost.a1" = []', r"`grid\[0\].cost.a1` must list at least one value"),
     ('[[grid]]\n"cost.a1" = 0.5',

@@ -167,10 +167,7 @@ def _check_settings(spec: RunSpec) -> None:
 
     if isinstance(spec.seed, bool) or not isinstance(spec.seed, int) or spec.seed < 0:
         raise FieldError("seed", f"must be a non-negative integer, got {spec.seed!r}")
-    try:
-        check_seed(spec.seed)
-    except ConfigError as exc:
-        raise FieldError("seed", str(exc).split(": ", 1)[-1]) from None
+    check_seed(spec.seed)  # the simulator's own rule, which the check above words on the field
     d = spec.duration_s
     if d is not None and (isinstance(d, bool) or not isinstance(d, int) or d < 1):
         raise FieldError("duration_s", f"must be a positive number of seconds, got {d!r}")

@@ -230,8 +230,8 @@ class SweepFile(_Model):
 
         try:
             check_backend(self.backend, self.traffic)
-        except ConfigError as exc:
-            raise ValueError(str(exc)) from None  # the error names its field, `backend` or `traffic`
+        except ConfigError as exc:  # an error of field `backend` or `traffic`
+            raise PathValueError(exc.field or "backend", exc.reason) from None
         return self
 
     @model_validator(mode="after")
