@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -27,8 +28,13 @@ try:  # Typer 0.2x ships its own copy of Click; older releases use Click itself.
     import typer._click.core as click
     from typer._click import exceptions as _cx
 except ImportError:  # pragma: no cover
-    import click  # type: ignore[no-redef]
-    from click import exceptions as _cx  # type: ignore[no-redef]
+    import click  # type: ignore[no-redef]  # the same module, under Click's own name
+    from click import exceptions as _cx  # type: ignore[no-redef]  # likewise
+
+if TYPE_CHECKING:
+    from rich.progress import Progress
+
+    from safestop.model.scenario import Scenario
 
 __all__ = ["app", "main"]
 
@@ -157,12 +163,12 @@ def _figures(value: str) -> str:
     return value
 
 
-def _check_duration(scenario: object, duration: int | None, allow_idle: bool) -> None:
+def _check_duration(scenario: Scenario, duration: int | None, allow_idle: bool) -> None:
     """Refuse (or with --allow-idle, warn about) a duration past the last trip's end."""
     from safestop.model.limits import check_service
 
     try:
-        idle = check_service(scenario, duration, allow_idle=allow_idle)  # type: ignore[arg-type]
+        idle = check_service(scenario, duration, allow_idle=allow_idle)
     except ConfigError as exc:
         raise ConfigError(f"{exc.reason}; add --allow-idle to run it anyway", field=exc.field) from None
     if idle is not None:
@@ -349,19 +355,19 @@ class _progress:
 
     def __init__(self, total: int, label: str) -> None:
         self.total, self.label = total, label
-        self.bar = None
+        self.bar: Progress | None = None
 
-    def __enter__(self):  # type: ignore[no-untyped-def]
+    def __enter__(self) -> Callable[[int], None] | None:
         if not sys.stderr.isatty() or self.total < 2000:
             return None
         from rich.console import Console
         from rich.markup import escape
         from rich.progress import Progress
 
-        self.bar = Progress(console=Console(stderr=True), transient=True)
-        self.bar.start()
-        task = self.bar.add_task(escape(self.label), total=self.total)  # a scenario's name is text, not markup
-        return lambda done: self.bar.update(task, completed=done)  # type: ignore[union-attr]
+        bar = self.bar = Progress(console=Console(stderr=True), transient=True)
+        bar.start()
+        task = bar.add_task(escape(self.label), total=self.total)  # a scenario's name is text, not markup
+        return lambda done: bar.update(task, completed=done)
 
     def __exit__(self, *exc: object) -> None:
         if self.bar is not None:
@@ -410,11 +416,11 @@ def _no_hyphen_breaks() -> None:
     try:
         from typer._click import _textwrap
     except ImportError:  # pragma: no cover - Click itself
-        from click import _textwrap  # type: ignore[no-redef]
+        from click import _textwrap  # type: ignore[no-redef]  # the same module, under Click's own name
     if getattr(_textwrap.TextWrapper, "safestop", False):
         return
 
-    class _Wrapper(_textwrap.TextWrapper):  # type: ignore[misc, name-defined]
+    class _Wrapper(_textwrap.TextWrapper):
         safestop = True
 
         def __init__(self, *args: Any, **kwargs: Any) -> None:
@@ -427,7 +433,7 @@ def _no_hyphen_breaks() -> None:
             if not cur_line:
                 cur_line.append(reversed_chunks.pop())
 
-    _textwrap.TextWrapper = _Wrapper  # type: ignore[misc]
+    _textwrap.TextWrapper = _Wrapper  # type: ignore[misc]  # replacing Click's class is the point
 
 
 def command() -> click.Command:

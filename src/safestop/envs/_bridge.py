@@ -48,7 +48,7 @@ class PlantView:
     def __eq__(self, other: object) -> bool:
         return isinstance(other, PlantView) and self.state.key() == other.state.key()
 
-    __hash__ = None  # type: ignore[assignment]
+    __hash__ = None  # type: ignore[assignment]  # equal by value and mutable: unhashable, as Python's own rule
 
     def __copy__(self) -> PlantView:
         return self

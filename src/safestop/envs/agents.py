@@ -125,7 +125,7 @@ def load_agent(spec: str, observation_space: Any, *, algo: str = "ppo") -> Agent
         raise ConfigError(f"--agent {spec}: {exc}") from None
     if not callable(obj):
         raise ConfigError(f"--agent {spec}: {name} is not callable")
-    return obj  # type: ignore[no-any-return]
+    return obj  # type: ignore[no-any-return]  # a user's callable: typed only by the promise of `Agent`
 
 
 def run_episode(env: Any, agent: Agent, seed: int, policy: dict[str, Any] | None = None) -> RunResult:
@@ -137,7 +137,8 @@ def run_episode(env: Any, agent: Agent, seed: int, policy: dict[str, Any] | None
         done = terminated or truncated
     describe = getattr(agent, "describe", None)
     desc = policy if policy is not None else (describe() if callable(describe) else {"name": _name(agent)})
-    return env.unwrapped.result(desc)
+    result: RunResult = env.unwrapped.result(desc)
+    return result
 
 
 def _name(agent: object) -> str:

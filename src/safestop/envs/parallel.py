@@ -43,7 +43,7 @@ def agent_name(bus: int) -> str:
     return f"bus_{bus}"
 
 
-class BusSpeedParallelEnv(ParallelEnv[str, dict[str, Any], int]):
+class BusSpeedParallelEnv(ParallelEnv[str, dict[str, Any], int]):  # type: ignore[misc]  # PettingZoo has no hints
     """Every bus of a safestop scenario as an agent (see the module docstring)."""
 
     metadata: dict[str, Any] = {"name": "safestop_bus_speed_v0", "render_modes": []}

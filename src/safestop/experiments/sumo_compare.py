@@ -31,6 +31,8 @@ def compare_on_sumo(
     horizon_s: int = 5, duration_s: int | None = None,
 ) -> pd.DataFrame:
     """One row per (traffic, policy, seed) with the run's headline measures."""
+    from safestop.plants.sumo.plant import SumoPlant
+
     try:
         policy_class(controller)
     except FieldError as exc:
@@ -60,7 +62,8 @@ def compare_on_sumo(
         }
         for stop in summ["stops"]:
             row[f"ps_stop{stop['stop']}"] = stop["passenger_seconds"]
-        speeds = plant.speeds()  # type: ignore[attr-defined]
+        assert isinstance(plant, SumoPlant)  # every spec runs on the sumo backend (_spec)
+        speeds = plant.speeds()
         moving = speeds[speeds["mode"] == "move"]
         row["achieved_over_commanded"] = float(
             moving["achieved_speed_mps"].sum() / max(moving["commanded_speed_mps"].sum(), 1e-9))

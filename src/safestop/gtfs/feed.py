@@ -66,7 +66,8 @@ def _gtfs_kit() -> ModuleType:
         import gtfs_kit
     except ImportError:
         raise ConfigError("reading GTFS feeds needs gtfs-kit: pip install safestop[gtfs]") from None
-    return gtfs_kit
+    module: ModuleType = gtfs_kit
+    return module
 
 
 def parse_date(text: str | None, flag: str = "--date") -> str | None:
@@ -98,7 +99,8 @@ def _seconds(values: pd.Series, what: str, trip_ids: pd.Series) -> NDArrayF:
         i = int(np.flatnonzero(bad.to_numpy())[0])
         raise GtfsError(f"stop_times.txt: {what} {text.iloc[i]!r} of trip {trip_ids.iloc[i]} is not a time HH:MM:SS")
     num = parts.astype(float)
-    return (num[0] * 3600 + num[1] * 60 + num[2]).to_numpy(dtype=float)
+    seconds: NDArrayF = (num[0] * 3600 + num[1] * 60 + num[2]).to_numpy(dtype=float)
+    return seconds
 
 
 @dataclass(frozen=True)

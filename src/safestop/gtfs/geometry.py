@@ -168,7 +168,8 @@ def stop_distances(
         else:
             span = float(sdt[-1] - sdt[0])
             if dist_units == "auto":
-                ref = polyline_length_m(shape_lat, shape_lon) if has_shape else float(hops.sum())  # type: ignore[arg-type]
+                ref = (polyline_length_m(shape_lat, shape_lon) if shape_lat is not None and shape_lon is not None
+                       and has_shape else float(hops.sum()))
                 unit, how = infer_dist_unit(span, ref), "inferred"
             else:
                 unit, how = dist_units, "given"

@@ -369,7 +369,7 @@ def _assign_buses(trips: list[TripTimes],
     if all(blocks):
         order = sorted(set(blocks), key=lambda b: min(times[n][0][0] for n in range(len(trips)) if blocks[n] == b))
         bus_of = {b: h for h, b in enumerate(order)}
-        trip_bus = [bus_of[b] for b in blocks]  # type: ignore[index]
+        trip_bus = [bus_of[b] for b in blocks]
         if not _overlaps(trip_bus, times):
             return len(order), trip_bus, f"one per block_id, {len(order)} blocks"
         how = "block_id overlaps itself, so from the trips' times"

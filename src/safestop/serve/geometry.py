@@ -99,18 +99,19 @@ class RouteShape:
 
     def _segments(self) -> tuple[Floats, Floats, Floats, Floats]:
         """Segment starts and vectors in metres around the first vertex (computed once: every report uses them)."""
-        cached = self.__dict__.get("_segments_cache")
+        cached: tuple[Floats, Floats, Floats, Floats] | None = self.__dict__.get("_segments_cache")
         if cached is None:
             xy = _xy(self.lat, self.lon, float(self.lat[0]), float(self.lon[0]))
             d = xy[1:] - xy[:-1]
             cached = (xy[:-1], d, np.maximum((d * d).sum(axis=1), 1e-12), np.diff(self.along_m))
             object.__setattr__(self, "_segments_cache", cached)
-        return cached  # type: ignore[no-any-return]
+        return cached
 
     def _gap(self, a: Floats | float, b: float) -> Floats:
         """Distance along the loop between positions, either way round."""
         half = self.loop_m / 2
-        return np.abs((np.asarray(a) - b + half) % self.loop_m - half)
+        gap: Floats = np.abs((np.asarray(a) - b + half) % self.loop_m - half)
+        return gap
 
 
 def _xy(lat: Floats, lon: Floats, lat0: float, lon0: float) -> Floats:

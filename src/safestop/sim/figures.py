@@ -107,6 +107,6 @@ def waiting_figure(result: RunView, *, others: dict[str, RunView] | None = None)
 
 def _isna(value: object) -> bool:
     try:
-        return bool(np.isnan(value))  # type: ignore[arg-type]
+        return bool(np.isnan(value))  # type: ignore[call-overload]  # any value: the TypeError below is the test
     except TypeError:
         return value is None or str(value) == "<NA>"

@@ -54,7 +54,8 @@ def _share(mask: np.ndarray) -> float | None:
 
 
 def _int(series: pd.Series) -> np.ndarray:
-    return series.astype("int64").to_numpy()
+    values: np.ndarray = series.astype("int64").to_numpy()
+    return values
 
 
 def headway_table(deps: pd.DataFrame) -> pd.DataFrame:

@@ -147,10 +147,10 @@ class _Recorder:
                 if self.bus_to is not None and ev.stop and self.bus_to[ev.bus][ev.stop]:
                     # riders the forced departure did not let off alight at the next stop (rules.od_depart;
                     # at the depot the riders bound for it are the next trip's, who ride the whole loop)
-                    riders = self.bus_to[ev.bus]
+                    by_stop = self.bus_to[ev.bus]
                     nxt = (ev.stop + 1) % self.model.n_stops
-                    riders[nxt] = deque(sorted((*riders[nxt], *riders[ev.stop])))
-                    riders[ev.stop].clear()
+                    by_stop[nxt] = deque(sorted((*by_stop[nxt], *by_stop[ev.stop])))
+                    by_stop[ev.stop].clear()
                 visit = self.visits.pop(ev.bus)
                 visit.departure_s, visit.left_behind = ev.t_s, ev.left_behind
                 self.departures.append(visit)
@@ -178,7 +178,7 @@ class _Recorder:
             "stop": np.tile(np.arange(n_stops, dtype=np.int64), duration_s),
             "waiting": self.waiting.reshape(-1),
         })
-        rows = []
+        rows: list[tuple[int, ...]] = []
         for v in self.departures:
             trip = tt.trip_of(v.bus, v.ordinal)
             stop = v.stop

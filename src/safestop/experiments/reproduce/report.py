@@ -303,12 +303,12 @@ def _claims_table(t: ReproduceTables) -> pd.DataFrame:
                      "what we find": "not measured (timing off)", "agrees?": "-"})
     stops = t.waiting[t.waiting["name"] != ALL]
     lo, hi = float(stops["reduction_pct"].min()), float(stops["reduction_pct"].max())
-    total = float(t.waiting[t.waiting["name"] == ALL]["reduction_pct"].iloc[0])
+    all_stops = float(t.waiting[t.waiting["name"] == ALL]["reduction_pct"].iloc[0])
     paper_lo, paper_hi = PAPER_REDUCTION_PCT
     close = abs(lo - paper_lo) <= 5 and abs(hi - paper_hi) <= 5
     rows.append({
         "the paper": f"area under the waiting curve cut by {paper_lo:g}% to {paper_hi:g}% per stop",
-        "what we find": f"at {h} s over {t.duration_s} s: {lo:.0f}% to {hi:.0f}% per stop, all stops {total:.0f}%",
+        "what we find": f"at {h} s over {t.duration_s} s: {lo:.0f}% to {hi:.0f}% per stop, all stops {all_stops:.0f}%",
         "agrees?": "yes" if close else "no: see Where the results differ from the paper, and why"})
     early = int(t.service["departures_before_schedule"].sum())
     departures = int(t.service["departures"].sum())

@@ -455,4 +455,5 @@ def run_command(config: ReproduceConfig, out: Path, echo: Callable[[str], None],
 
 def read_manifest(out: Path | str) -> dict[str, object]:
     """Read the settings, seeds and versions an earlier reproduction recorded."""
-    return json.loads((Path(out) / MANIFEST).read_text(encoding="utf-8"))
+    manifest: dict[str, object] = json.loads((Path(out) / MANIFEST).read_text(encoding="utf-8"))
+    return manifest

@@ -152,10 +152,11 @@ class SynchronousBackend:
     label = "Dask synchronous scheduler (this process)"
 
     def run(self, tasks: Sequence[RunTask], handle: Callable[[RunOutcome], None]) -> None:
-        import dask
+        from dask.base import compute
+        from dask.delayed import delayed
 
         for task in tasks:
-            (outcome,) = dask.compute(dask.delayed(execute_run, pure=False)(task), scheduler=SYNCHRONOUS)
+            (outcome,) = compute(delayed(execute_run, pure=False)(task), scheduler=SYNCHRONOUS)
             handle(outcome)
 
 

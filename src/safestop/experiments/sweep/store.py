@@ -169,7 +169,8 @@ class ResultStore:
 
     def failure(self, key: str) -> dict[str, Any]:
         """Read the failure record of ``key``."""
-        return json.loads((self.failed_dir / f"{key}.json").read_text(encoding="utf-8"))
+        record: dict[str, Any] = json.loads((self.failed_dir / f"{key}.json").read_text(encoding="utf-8"))
+        return record
 
     def plan(self) -> dict[str, Any]:
         """Read the stored plan; a folder that is not a sweep store is a :class:`ConfigError`."""
@@ -178,17 +179,20 @@ class ResultStore:
             raise ConfigError(f"{self.root} is not a sweep result folder (no plan.json); "
                               "write one with `safestop sweep run`")
         try:
-            return json.loads(path.read_text(encoding="utf-8"))
+            plan: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
+            return plan
         except (OSError, json.JSONDecodeError) as exc:
             raise ConfigError(f"{path}: cannot read: {exc}") from None
 
     def summary(self, key: str) -> dict[str, Any]:
         """Read the summary of a finished run (call only for a key that :meth:`check` found sound)."""
-        return json.loads((self.runs_dir / key / "summary.json").read_text(encoding="utf-8"))
+        summary: dict[str, Any] = json.loads((self.runs_dir / key / "summary.json").read_text(encoding="utf-8"))
+        return summary
 
     def run_meta(self, key: str) -> dict[str, Any]:
         """Read the run.json of a finished run (its plan entry, where and how long it ran)."""
-        return json.loads((self.runs_dir / key / "run.json").read_text(encoding="utf-8"))
+        meta: dict[str, Any] = json.loads((self.runs_dir / key / "run.json").read_text(encoding="utf-8"))
+        return meta
 
     def sweep_text(self) -> str:
         """Read the exact sweep file the store was written from."""
