@@ -1,9 +1,10 @@
-"""docs/architecture.md's "how to add a policy / a measure", followed step by step.
+"""docs/architecture.md's "how to add a policy / a plant / a measure / a command", followed step by step.
 
-A toy policy and a toy measure are written and registered exactly as the document says (in this
-process, through the documented registration calls), then found in ``safestop policies``,
-``simulate``, ``compare`` and its report, and ``sweep plan``, each of which checks the toy's
-parameters by its declaration.
+A toy policy, plant, measure and command are written and registered exactly as the document says
+(in this process, through the documented registration calls), then found in ``safestop
+policies``, ``simulate``, ``compare`` and its report, and ``sweep plan``, each of which checks the
+toy's parameters by its declaration; the toy plant runs ``simulate`` and a sweep file; the toy
+command's library error is worded with its flag.
 """
 
 from __future__ import annotations
@@ -18,8 +19,12 @@ import pytest
 
 from fingerprints import POLICIES as FINGERPRINTED
 from fingerprints import policy_name
-from safestop.cli.main import main
+from safestop.cli.main import app, main
+from safestop.errors import FieldError
 from safestop.model.plant import PlantModel, PlantState
+from safestop.model.scenario import Scenario
+from safestop.plants.backends import BACKENDS, PlantBackend, register_plant
+from safestop.plants.builtin import BuiltinPlant, StepInfo
 from safestop.policies import POLICIES, Policy, PolicyParams, make_policy, param, register_policy
 from safestop.sim.measure_registry import MEASURES, Measure, register_measure
 
@@ -145,3 +150,99 @@ def test_every_built_in_policy_is_fingerprinted() -> None:
     # schedule-holding came after the fingerprints were recorded and has no cases yet; it is the only one
     missing = built_in - covered - {"schedule-holding"}
     assert not missing, f"built-in policies without fingerprint cases in tests/fingerprints.py: {sorted(missing)}"
+
+
+# --- the toy plant, as "how to add a plant" says ---------------------------------------------------
+class ToyPlant:
+    """SPEC.md's plant, counting the seconds it is stepped (a plant of one's own, fulfilling `Plant`)."""
+
+    name = "toy-plant"
+
+    def __init__(self, scenario: Scenario) -> None:
+        self._inner = BuiltinPlant(scenario)
+        self.steps = 0
+
+    @property
+    def model(self) -> PlantModel:
+        return self._inner.model
+
+    def reset(self, *, seed: int, options: object = None) -> tuple[PlantState, StepInfo]:
+        self.steps = 0
+        return self._inner.reset(seed=seed)
+
+    def step(self, levels: list[int]) -> tuple[PlantState, float, StepInfo]:
+        self.steps += 1
+        return self._inner.step(levels)
+
+    def close(self) -> None:
+        self._inner.close()
+
+    def export(self, folder: Path) -> None:
+        (folder / "toy-plant.txt").write_text(f"{self.steps} steps\n", encoding="utf-8")
+
+
+@pytest.fixture
+def toy_plant() -> Iterator[None]:
+    register_plant(PlantBackend("toy-plant", lambda scenario, **_: ToyPlant(scenario)))
+    try:
+        yield
+    finally:
+        BACKENDS.pop("toy-plant")
+
+
+def test_simulate_and_a_sweep_run_on_the_toy_plant(toy_plant: None, tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "sim"
+    code, _, err = cli(capsys, "simulate", "--backend", "toy-plant", "--duration", str(DURATION), "--figures", "none",
+                       "--no-timing", "--out", str(out))
+    assert code == 0, err
+    assert (out / "toy-plant.txt").read_text() == f"{DURATION} steps\n"  # its own file, in the run folder
+    reference = tmp_path / "ref"
+    code, _, err = cli(capsys, "simulate", "--duration", str(DURATION), "--figures", "none", "--no-timing",
+                       "--out", str(reference))
+    assert code == 0, err
+    # the same model: the same tables as the built-in plant's
+    for table in ("passengers.parquet", "departures.parquet", "trajectory.parquet"):
+        assert (out / table).read_bytes() == (reference / table).read_bytes()
+    sweep = tmp_path / "plant.toml"
+    sweep.write_text(f'name = "p"\nbackend = "toy-plant"\nduration_s = {DURATION}\npolicies = ["baseline"]\n'
+                     "seeds = [0]\n", encoding="utf-8")
+    code, _, err = cli(capsys, "sweep", "validate", str(sweep))
+    assert code == 0, err
+    code, _, err = cli(capsys, "simulate", "--backend", "toy-plant", "--traffic", "light", "--out", str(tmp_path / "b"))
+    assert code == 2 and err == ("safestop: --traffic light needs the sumo backend (the toy-plant plant has no "
+                                 "street traffic)\n"), err
+    code, _, err = cli(capsys, "simulate", "--backend", "nosuch", "--out", str(tmp_path / "c"))
+    assert code == 2 and err == "safestop: --backend must be one of builtin, sumo, toy-plant, got 'nosuch'\n", err
+
+
+# --- the toy command, as "how to add a command" says -----------------------------------------------
+def toy_command(policy: str = "baseline") -> None:
+    """Print a policy's parameters (a command of one's own, calling the library)."""
+    from safestop.console import echo
+    from safestop.policies import parse_policy
+
+    name, params = parse_policy(policy)  # a bad policy: the library's FieldError, field `policy`
+    echo(f"{name} {sorted(params.items())}")
+
+
+@pytest.fixture
+def toy_cmd() -> Iterator[None]:
+    app.command("toy-command")(toy_command)  # the one line in cli/main.py
+    try:
+        yield
+    finally:
+        app.registered_commands.pop()
+
+
+def test_a_new_command_runs_and_words_the_librarys_errors_with_flags(toy_cmd: None,
+                                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, err = cli(capsys, "toy-command", "--policy", "forward-headway:gain=0.4")
+    assert code == 0 and out == "forward-headway [('gain', 0.4)]\n", err
+    with pytest.raises(FieldError) as info:
+        toy_command("forward-headway:gain=2")
+    assert info.value.field == "policy" and "--" not in str(info.value)
+    code, _, err = cli(capsys, "toy-command", "--policy", "forward-headway:gain=2")
+    assert code == 2 and err == f"safestop: --policy {info.value.reason}\n", err
+    code, out, _ = cli(capsys, "--help")
+    assert "toy-command" in out

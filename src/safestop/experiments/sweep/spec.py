@@ -35,7 +35,7 @@ import math
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -183,7 +183,8 @@ class SweepFile(_Model):
     duration_s: int | None = Field(None, ge=1, le=MAX_DURATION_S, description="default: the scenario's service span")
     allow_idle: bool = Field(False, description="allow a duration past the last trip's end (buses parked)")
     record_timing: bool = Field(True, description="record decision wall times (off: reproducible bytes)")
-    backend: Literal["builtin", "sumo"] = Field("builtin", description="plant: built-in or SUMO co-simulation")
+    backend: str = Field("builtin", min_length=1, max_length=100,
+                         description="plant: builtin, sumo (SUMO co-simulation) or one registered")
     traffic: str | None = Field(None, description="sumo: background traffic none|light|medium|heavy|FILE")
     policies: list[PolicySpec] = Field(min_length=1, max_length=100)
     seeds: list[Annotated[int, Field(le=MAX_SEED)]] = Field(min_length=1, max_length=100_000)
