@@ -12,7 +12,7 @@ from safestop.errors import ConfigError, FieldError
 from safestop.model.builtin import builtin_scenario, corridor_scenario
 from safestop.model.plant import DWELL, GARAGE, MOVE, BusState, PlantModel, PlantState
 from safestop.model.scenario import Scenario
-from safestop.policies import POLICIES, make_policy
+from safestop.policies import POLICIES, has_param, make_policy
 from safestop.policies.holding import (
     ForwardHeadwayPolicy,
     NoControlPolicy,
@@ -476,7 +476,7 @@ ALL_POLICIES = sorted(POLICIES)
 def test_every_strategy_keeps_the_plant_invariants(name: str) -> None:
     base = builtin_scenario("bellaire-peak")
     for seed in (0, 1):
-        policy = make_policy(name, horizon_s=3) if name.startswith("lookahead") else make_policy(name)
+        policy = make_policy(name, horizon_s=3) if has_param(name, "horizon_s") else make_policy(name)
         sc = scenario_for(base, policy)
         check_invariants(simulate(policy, BuiltinPlant(sc), seed=seed, duration_s=800, record_timing=False), sc)
 
@@ -497,14 +497,13 @@ startups = st.one_of(st.none(), st.fixed_dictionaries({
 
 
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(name=st.sampled_from([n for n in ALL_POLICIES if not n.startswith("lookahead")]),
+@given(name=st.sampled_from([n for n in ALL_POLICIES if not has_param(n, "horizon_s")]),
        seed=st.integers(0, 2**31 - 1), capacity=st.integers(3, 40), scale=st.floats(0.3, 3.0),
        cv=st.floats(0.0, 0.5), measure_at=st.sampled_from(["arrival", "ready"]), startup=startups)
 def test_invariants_hold_for_any_strategy_seed_and_crowding(name: str, seed: int, capacity: int, scale: float,
                                                              cv: float, measure_at: str,
                                                              startup: dict[str, object] | None) -> None:
-    takes = name in ("forward-headway", "two-way")
-    policy = make_policy(name, measure_at=measure_at) if takes else make_policy(name)
+    policy = make_policy(name, measure_at=measure_at) if has_param(name, "measure_at") else make_policy(name)
     sc = scenario_for(crowded(capacity, scale, cv, startup), policy)
     result = simulate(policy, BuiltinPlant(sc), seed=seed, duration_s=600, record_timing=False)
     check_invariants(result, sc)

@@ -14,16 +14,8 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from safestop.experiments.reproduce.tables import (
-    ALL,
-    FAST_VARIANT,
-    LONG_FACTOR,
-    LONG_VARIANT,
-    PAPER_DECISION_MS,
-    PAPER_REDUCTION_PCT,
-    PAPER_VARIANT,
-    ReproduceTables,
-)
+from safestop.experiments.reproduce import tables as paper
+from safestop.experiments.reproduce.tables import ReproduceTables
 from safestop.model.scenario import Scenario
 from safestop.sim import figures as plots
 from safestop.sim.results import TABLES, RunResult
@@ -76,7 +68,8 @@ def decision_figure(tables: ReproduceTables) -> Figure:
         ax.plot([], [], color=color, lw=6, alpha=0.6, label=label)
     ax.set_xticks(x, [f"{h} s" for h in hs])
     ax.set_yscale("log")
-    ax.axhline(PAPER_DECISION_MS, color="tab:red", ls="--", lw=1, label=f"paper: under {PAPER_DECISION_MS:g} ms")
+    bound = paper.PAPER_DECISION_MS
+    ax.axhline(bound, color="tab:red", ls="--", lw=1, label=f"paper: under {bound:g} ms")
     ax.set_xlabel("look-ahead horizon")
     ax.set_ylabel("decision time (ms)")
     ax.set_title("Controller decision time in the seconds a bus moves")
@@ -100,7 +93,7 @@ def reduction_figure(tables: ReproduceTables) -> Figure:
         bold = h == tables.featured_horizon_s
         ax.errorbar(x, y, yerr=err, fmt="o" if bold else ".", capsize=2, ms=6 if bold else 4,
                     label=f"{h} s" + (" (the paper's final runs)" if bold else ""))
-    low, high = PAPER_REDUCTION_PCT
+    low, high = paper.PAPER_REDUCTION_PCT
     ax.axhspan(low, high, color="0.85", zorder=0, label=f"paper: {low:g}% to {high:g}%")
     ax.set_xticks(range(len(names)), names)
     ax.set_ylabel("reduction of passenger-seconds waited (%)")
@@ -115,9 +108,9 @@ def duration_figure(tables: ReproduceTables) -> Figure:
     """Reduction per stop against the length of the period measured: the paper's runs and both checks."""
     curve = tables.duration_curve
     names = [*tables.waiting["name"]]
-    styles = ((LONG_VARIANT, "tab:green", "-", 3.0, f"{LONG_FACTOR} x as long"),
-              (PAPER_VARIANT, "tab:blue", "-", 1.4, "the paper's scenario"),
-              (FAST_VARIANT, "tab:orange", "--", 1.4, "fast boarding"))
+    styles = ((paper.LONG_VARIANT, "tab:green", "-", 3.0, f"{paper.LONG_FACTOR} x as long"),
+              (paper.PAPER_VARIANT, "tab:blue", "-", 1.4, "the paper's scenario"),
+              (paper.FAST_VARIANT, "tab:orange", "--", 1.4, "fast boarding"))
     fig, axes = plt.subplots(1, len(names), figsize=(10, 3.4), sharey=True, layout="constrained")
     for ax, name in zip(np.atleast_1d(axes), names, strict=True):
         for variant, color, style, width, label in styles:
@@ -128,7 +121,7 @@ def duration_figure(tables: ReproduceTables) -> Figure:
             ax.plot(minutes, c["reduction_pct"], color=color, ls=style, lw=width, alpha=0.5 if width > 2 else 1.0,
                     label=label)
             ax.fill_between(minutes, c["ci_low_pct"], c["ci_high_pct"], color=color, alpha=0.2, lw=0)
-        for v in PAPER_REDUCTION_PCT:
+        for v in paper.PAPER_REDUCTION_PCT:
             ax.axhline(v, color="tab:red", ls=":", lw=1)
         ax.set_title(name, fontsize=9)
         ax.grid(alpha=0.3)
@@ -137,15 +130,15 @@ def duration_figure(tables: ReproduceTables) -> Figure:
     first.set_ylabel("reduction (%), 95% CI")
     first.legend(fontsize=7, loc="upper left")
     fig.supxlabel("measured over the first T minutes of the run", fontsize=9)
-    fig.suptitle(f"Reduction against the period measured (dotted: the paper's {PAPER_REDUCTION_PCT[0]:g}% and "
-                 f"{PAPER_REDUCTION_PCT[1]:g}%)", fontsize=10)
+    fig.suptitle(f"Reduction against the period measured (dotted: the paper's {paper.PAPER_REDUCTION_PCT[0]:g}% and "
+                 f"{paper.PAPER_REDUCTION_PCT[1]:g}%)", fontsize=10)
     return fig
 
 
 def queue_figure(tables: ReproduceTables) -> Figure:
     """Mean passengers waiting at each stop, minute by minute, over every seed: the baseline's queues grow."""
     curve = tables.queue_curve
-    names = [n for n in tables.waiting["name"] if n != ALL]
+    names = [n for n in tables.waiting["name"] if n != paper.ALL]
     fig, axes = plt.subplots(1, len(names), figsize=(10, 3.2), sharey=True, layout="constrained")
     for ax, name in zip(np.atleast_1d(axes), names, strict=True):
         for policy, group in curve[curve["name"] == name].groupby("policy", sort=False):
