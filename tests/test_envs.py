@@ -395,7 +395,7 @@ def test_rl_evaluate_runs_a_python_callable(tmp_path):
     ("no_such_module_xyz:agent", "--agent no_such_module_xyz:agent: No module named"),
     ("missing-model.zip", "--agent: no such model file"),
     ("justtext", "--agent must be module:function, a model .zip or policy:NAME"),
-    ("policy:warp-drive", "--policies: unknown policy 'warp-drive'"),
+    ("policy:warp-drive", "--agent: unknown policy 'warp-drive'"),
 ])
 def test_rl_evaluate_bad_agent_is_one_line_and_exit_2(tmp_path, capsys, agent, message):
     from safestop.cli.main import main

@@ -448,4 +448,4 @@ def test_other_seeds_give_other_numbers(smoke: Path, tmp_path: Path) -> None:
     b = pd.read_csv(out / "tables" / "waiting.csv")["baseline_passenger_s"].to_numpy()[:-1]
     assert not np.allclose(a.mean(axis=0), b)
     assert not (out / "tables" / "decision_times.csv").exists()  # no timing, no decision-time table
-    assert "--no-timing" in (out / "report.md").read_text()
+    assert "Decision times were not recorded (the runs were made with timing off)" in (out / "report.md").read_text()

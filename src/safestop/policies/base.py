@@ -83,7 +83,11 @@ class Policy(ABC):
         return self._model
 
     def reset(self, model: PlantModel) -> None:
-        """Prepare for a new run on ``model``."""
+        """Prepare for a new run on ``model``; a policy that releases buses itself needs headway mode."""
+        if self.operating_mode == "headway" and model.schedule_mode:
+            raise self.param_error(
+                f"releases buses itself and needs `operations.mode = \"headway\"`, but scenario "
+                f"{model.scenario.name!r} is in schedule mode (`safestop compare` sets the mode itself)")
         self._model = model
 
     @abstractmethod

@@ -162,16 +162,12 @@ class NoControlPolicy(Policy):
         return "headway"
 
     def reset(self, model: PlantModel) -> None:
-        if model.schedule_mode:
-            raise self.param_error(
-                f"releases buses itself and needs `operations.mode = \"headway\"`, but scenario "
-                f"{model.scenario.name!r} is in schedule mode (`safestop compare` sets the mode itself)")
+        super().reset(model)  # the operating mode first
         steps = self.cruise_level / model.lam
         if abs(steps - round(steps)) > 1e-9 or not 1 <= round(steps) <= model.n_levels:
             raise self.param_error(
                 f"must be a speed level from {model.lam:g} to {model.n_levels * model.lam:g} in steps of "
                 f"{model.lam:g}, got {self.cruise_level:g}", "cruise_level")
-        super().reset(model)
         self._cruise_index = round(steps)
 
     def decide(self, state: PlantState) -> list[int]:

@@ -50,11 +50,7 @@ class HeadwayLookaheadPolicy(LookaheadPolicy):
         return "headway"
 
     def reset(self, model: PlantModel) -> None:
-        if model.schedule_mode:
-            raise self.param_error(
-                f"releases buses by headway and needs `operations.mode = \"headway\"`, but scenario "
-                f"{model.scenario.name!r} is in schedule mode (`safestop compare` sets the mode itself)")
-        super().reset(model)
+        super().reset(model)  # refuses schedule mode
         self.headway_s = max(1, round(self._target if self._target is not None else model.scenario.headway))
         self._history = [{} for _ in range(model.n_buses)]
 

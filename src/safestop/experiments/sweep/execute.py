@@ -30,12 +30,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 from safestop.errors import ConfigError
-from safestop.experiments.sweep.plan import PlannedRun, SweepPlan
+from safestop.experiments.sweep.plan import PlannedRun, RunTask, SweepPlan
 from safestop.experiments.sweep.store import ResultStore
 
 if TYPE_CHECKING:
-    from safestop.experiments.runner import RunSpec
-    from safestop.model.scenario import Scenario
+    pass
 
 __all__ = [
     "RunOutcome",
@@ -59,35 +58,6 @@ _LOCAL_CLUSTER_CONFIG = {
     "distributed.admin.system-monitor.interval": "2s",
 }
 _ADDRESS = re.compile(r"^(tcp|tls|inproc|ucx|ws|wss)://\S+$")
-
-
-@dataclass(frozen=True)
-class RunTask:
-    """Everything a worker needs for one run (no file system, no store)."""
-
-    key: str
-    scenario: dict[str, Any]
-    policy: str
-    params: dict[str, Any]
-    seed: int
-    duration_s: int
-    record_timing: bool
-    backend: str = "builtin"
-    traffic: str | None = None
-
-    def spec(self, scenario: Scenario) -> RunSpec:
-        """The run spec of this task (``scenario`` is :attr:`scenario` validated)."""
-        from safestop.experiments.runner import RunSpec
-
-        return RunSpec.of(scenario, self.policy, self.params, seed=self.seed, duration_s=self.duration_s,
-                          backend=self.backend, traffic=self.traffic, record_timing=self.record_timing)
-
-    @classmethod
-    def of(cls, run: PlannedRun, duration_s: int | None = None) -> RunTask:
-        """Make the task of a planned run (optionally shortened, for calibration)."""
-        return cls(run.key, run.scenario, run.policy, run.params, run.seed,
-                   run.duration_s if duration_s is None else duration_s, run.record_timing, run.backend,
-                   run.traffic)
 
 
 @dataclass

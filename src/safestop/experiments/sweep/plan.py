@@ -14,7 +14,7 @@ import itertools
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from pydantic import ValidationError
@@ -25,24 +25,47 @@ from safestop.model.builtin import load_scenario
 from safestop.model.rules import MAX_HORIZON_S
 from safestop.model.scenario import Scenario, format_validation_error
 
-__all__ = ["PlannedRun", "SweepPlan", "plan_sweep"]
+if TYPE_CHECKING:
+    from safestop.experiments.runner import RunSpec
+
+__all__ = ["PlannedRun", "RunTask", "SweepPlan", "plan_sweep"]
 
 
 @dataclass(frozen=True)
-class PlannedRun:
-    """One run of a sweep: where it comes from in the design, and everything that makes it."""
+class RunTask:
+    """Everything a worker needs for one run (no file system, no store)."""
 
     key: str
-    block: str
-    point: dict[str, Any]
+    scenario: dict[str, Any] = field(repr=False)
     policy: str
     params: dict[str, Any]
     seed: int
     duration_s: int
     record_timing: bool
-    scenario: dict[str, Any] = field(repr=False)
     backend: str = "builtin"
     traffic: str | None = None
+
+    def spec(self, scenario: Scenario) -> RunSpec:
+        """The run spec of this task (``scenario`` is :attr:`scenario` validated)."""
+        from safestop.experiments.runner import RunSpec
+
+        return RunSpec.of(scenario, self.policy, self.params, seed=self.seed, duration_s=self.duration_s,
+                          backend=self.backend, traffic=self.traffic, record_timing=self.record_timing)
+
+    @classmethod
+    def of(cls, run: PlannedRun, duration_s: int | None = None) -> RunTask:
+        """The task alone of a planned run (optionally shortened, for calibration)."""
+        return RunTask(run.key, run.scenario, run.policy, run.params, run.seed,
+                   run.duration_s if duration_s is None else duration_s, run.record_timing, run.backend,
+                   run.traffic)
+
+
+@dataclass(frozen=True, kw_only=True)
+class PlannedRun(RunTask):
+    """One run of a sweep: its task, and where it comes from in the design."""
+
+    block: str
+    point: dict[str, Any]
 
     def slot(self) -> dict[str, Any]:
         """Return the run's entry in the stored plan (everything but the scenario)."""
@@ -299,8 +322,9 @@ def plan_sweep(sweep: SweepFile, source: str = "sweep", text: str = "", folder: 
                 for seed in sweep.seeds:
                     key = run_key(dump, spec.name, params, seed, duration, sweep.record_timing, sweep.backend,
                                   sweep.traffic)
-                    slots.append(PlannedRun(key, label, values, spec.name, params, seed, duration,
-                                            sweep.record_timing, dump, sweep.backend, sweep.traffic))
+                    slots.append(PlannedRun(key=key, block=label, point=values, policy=spec.name, params=params,
+                                            seed=seed, duration_s=duration, record_timing=sweep.record_timing,
+                                            scenario=dump, backend=sweep.backend, traffic=sweep.traffic))
     return SweepPlan(sweep, source, text, base, swept, random_params, len(distinct), slots)
 
 
