@@ -16,9 +16,9 @@ Structure that keeps the program small (docs/controller.md gives the derivation)
 * While the bus moves nothing is random and nothing depends on the queues, so moving nodes are
   deterministic and merge whenever two speed sequences reach the same position and level.
 * Dwelling in schedule mode is decided by the rules alone; the program only takes expectations.
-* With an origin-destination table (``alighting.od``) the nodes also hold the riders on board by
-  destination (:class:`_ODSolver`, docs/controller.md): a stop lets off exactly those bound for it,
-  and a boarder's destination is branched on as it boards.
+* With an origin-destination table (``alighting.od``) the same program's nodes also hold the riders
+  on board by destination (:attr:`_Dwell.dest`, docs/controller.md): a stop lets off exactly those
+  bound for it, and a boarder's destination is branched on as it boards.
 
 The transition applies :mod:`safestop.model.rules`, the functions the plant applies, in the plant's order
 within the second; the tests check it against the brute-force oracle built on the plant itself.
@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 
@@ -120,7 +120,7 @@ def solve(problem: LookaheadProblem) -> Plan:
     best = min(costs, key=lambda lv: (costs[lv], lv))
     exo = exogenous_cost(model, state, problem.horizon_s)
     total = {lv: v + exo for lv, v in costs.items()}
-    return Plan(best, total[best], costs[best] < _INF, problem.horizon_s, len(solver.memo), total)
+    return Plan(best, total[best], costs[best] < _INF, problem.horizon_s, solver.nodes, total)
 
 
 def _zone_out_of_reach(model: PlantModel, bus: BusState, horizon_s: int) -> bool:
@@ -265,13 +265,31 @@ def _solve_approach(problem: LookaheadProblem, root_options: tuple[int, ...]) ->
     base = model.a2 * pd_rel[0]
     total = {lv: float(base + model.a3 * speed_cost[lv] + v1[lv, lv]) + exo for lv in root_options}
     best = min(total, key=lambda lv: (total[lv], lv))
-    return Plan(best, total[best], total[best] < _INF, n_sec, len(solver.memo) + len(memo) * width * n_levels, total)
+    return Plan(best, total[best], total[best] < _INF, n_sec, solver.nodes + len(memo) * width * n_levels, total)
 
 
-_DwellNode = tuple[float, int, int, int, float, float, float, float, tuple[float, ...]]
-"""A dwelling node: position, stop, ordinal, arrival key, riders, to alight, door credits, relevant queues."""
-_Node = tuple[Any, ...]
-"""A dwelling node of either program (:class:`_ODSolver`'s adds the riders by destination at the end)."""
+class _Dwell(NamedTuple):
+    """A dwelling node of the general program: the bus at a stop at second ``k``, what the rules read.
+
+    The node is its own memo key (the second is in it). With an origin-destination table
+    (``alighting.od``) ``dest`` holds the riders on board by destination (a count a stop, as
+    :attr:`~safestop.model.plant.BusState.onboard_to`); without one it is ``()``.
+    """
+
+    k: int
+    pos_m: float
+    stop: int
+    ordinal: int
+    arrival_key_s: int
+    """The arrival second as far as the departure rule tells arrivals apart (:func:`.rules.arrival_key_s`)."""
+    onboard: float
+    to_alight: float
+    board_credit: float
+    """The boarding door's credit under the rate rule; with boarding times per rider its elapsed seconds."""
+    alight_credit: float
+    queues: tuple[float, ...]
+    """The queues of the relevant stops, in the order of :attr:`_Solver.rel`."""
+    dest: tuple[int, ...]
 
 
 class _Solver:
@@ -281,7 +299,10 @@ class _Solver:
     could reach within the horizon at its top speed. Their arrival batches are branched on when
     they happen, so a decision may depend on every queue it could observe, as the plant's
     policy does; the other stops' queues change nothing the bus can do (their cost is in
-    :func:`exogenous_cost`).
+    :func:`exogenous_cost`). A moving node is :meth:`v_move`'s arguments, a dwelling node a
+    :class:`_Dwell`. With an origin-destination table (``alighting.od``, :attr:`od`) both also hold
+    the riders on board by destination, ``dest``; without one it is ``()`` and the rules' other
+    branches run: one program for both.
     """
 
     def __init__(self, problem: LookaheadProblem, relevant: list[int] | None = None) -> None:
@@ -304,7 +325,8 @@ class _Solver:
                 self.c_to[bus.stop] = bus.traffic_mps
         self.lam = model.lam
         self.pd = problem.desired_m
-        self.memo: dict[tuple[object, ...], float] = {}
+        self.move_memo: dict[tuple[object, ...], float] = {}
+        self.dwell_memo: dict[_Dwell, float] = {}
         self._sched: dict[tuple[int, int], tuple[int, int] | None] = {}
         self._batch: dict[tuple[int, int], list[tuple[float, float]]] = {}
         self._joint: dict[int, list[tuple[tuple[float, ...], float]]] = {}
@@ -323,6 +345,19 @@ class _Solver:
         self.per_rider = model.board_time is not None and not problem.certainty_equivalent
         self.hazard = model.board_hazard
         self.random_board_time = model.board_time is not None and len(model.board_time.values) > 1
+        # Origin-destination alighting: every node also holds the riders on board by destination
+        # (observed at the root), changed by the rules as the plant changes them; () without a table.
+        self.od = model.od
+        self.dest0: tuple[int, ...] = bus.onboard_to if self.od else ()
+        self._board_to: dict[tuple[int, int], list[tuple[tuple[int, ...], float]]] = {}
+        if self.od and len(bus.onboard_to) != model.n_stops:
+            raise ValueError(f"bus {bus.index}: BusState.onboard_to must hold the riders on board by "
+                             f"destination ({model.n_stops} counts) with alighting.od")
+
+    @property
+    def nodes(self) -> int:
+        """The distinct nodes solved so far (moving and dwelling)."""
+        return len(self.move_memo) + len(self.dwell_memo)
 
     def alight_at(self, stop: int, onboard: float) -> list[tuple[float, float]]:
         """The alighting draw at ``stop`` with alighting shares, which depends on the riders on board.
@@ -397,7 +432,7 @@ class _Solver:
         if fast is not None:
             return fast
         bus = self.bus
-        return self.q_move(k, pos, 1, bus.stop, bus.ordinal, bus.onboard, (queue,), 0)
+        return self.q_move(k, pos, 1, bus.stop, bus.ordinal, bus.onboard, (queue,), self.dest0, 0)
 
     def _arrival_without_chance(self, k_a: int, pos: float, queue: float) -> float | None:
         """The arrival value when nothing random can matter before the horizon ends, else None.
@@ -483,56 +518,70 @@ class _Solver:
             return 0.0
         return self.model.a2 * self.problem.terminal_window_s * (self.pd[-1] - position)
 
+
     def q_root(self, level: int) -> float:
         bus = self.bus
         queues = tuple(float(self.queues0[m]) for m in self.rel)
         if bus.mode == MOVE:
-            return self.q_move(self.t0, bus.position_m, bus.level, bus.stop, bus.ordinal, bus.onboard, queues, level)
+            return self.q_move(self.t0, bus.position_m, bus.level, bus.stop, bus.ordinal, bus.onboard, queues,
+                               self.dest0, level)
         assert bus.mode == DWELL
         board_credit = bus.board_credit
         if self.model.board_time is not None and not self.per_rider:
             # certainty-equivalent door at the mean rate: the elapsed seconds as a share of a mean boarding
             board_credit = min(1.0, board_credit * self.model.board_rate)
-        node = (bus.position_m, bus.stop, bus.ordinal, self.arrival_key(bus.arrival_s, bus.stop, bus.ordinal),
-                bus.onboard, bus.to_alight, board_credit, bus.alight_credit, queues)
-        return self.q_dwell(self.t0, node, level)
+        node = _Dwell(self.t0, bus.position_m, bus.stop, bus.ordinal,
+                      self.arrival_key(bus.arrival_s, bus.stop, bus.ordinal), bus.onboard, bus.to_alight,
+                      board_credit, bus.alight_credit, queues, self.dest0)
+        return self.q_dwell(node, level)
 
     def v_move(self, k: int, pos: float, level: int, stop: int, ordinal: int, onboard: float,
-               queues: tuple[float, ...]) -> float:
+               queues: tuple[float, ...], dest: tuple[int, ...]) -> float:
+        """Value of a moving node at second ``k``: its arguments are the node (its memo key).
+
+        With ``alighting.od`` ``dest`` is the riders on board by destination, as :attr:`_Dwell.dest`.
+        """
         if k == self.end:
             return self.terminal(pos)
-        key = (k, 0, pos, level, stop, ordinal, onboard, queues)
-        memo = self.memo
-        if key in memo:
-            return memo[key]
+        key = (k, pos, level, stop, ordinal, onboard, queues, dest)
+        memo = self.move_memo
+        best = memo.get(key)
+        if best is not None:
+            return best
         distance = self.zone_start(stop, ordinal) - pos
         best = _INF
         for i in rules.moving_levels(level, self.model.n_levels, distance, self.lam * self.c_to[stop]):
-            v = self.q_move(k, pos, level, stop, ordinal, onboard, queues, i)
+            v = self.q_move(k, pos, level, stop, ordinal, onboard, queues, dest, i)
             if v < best:
                 best = v
         memo[key] = best
         return best
 
     def q_move(self, k: int, pos: float, level: int, stop: int, ordinal: int, onboard: float,
-               queues: tuple[float, ...], i: int) -> float:
+               queues: tuple[float, ...], dest: tuple[int, ...], i: int) -> float:
         """Value of choosing level ``i`` for a moving bus at second ``k``."""
         m = self.model
         cost = m.a2 * (self.pd[k - self.t0] - pos) + m.a3 * m.speed_cost[i]
         if i:
             nxt = pos + rules.move_m(i, m.lam, self.c_to[stop])
-            return cost + sum(p * self.v_move(k + 1, nxt, i, stop, ordinal, onboard, q)
+            return cost + sum(p * self.v_move(k + 1, nxt, i, stop, ordinal, onboard, q, dest)
                               for q, p in self.branch(k + 1, queues))
         # Stopping: the bus dwells from this second on.
+        if self.od:
+            # exactly the riders bound for the stop alight (the depot empties the bus): no draw
+            on, off, dest = rules.od_arrival(stop, onboard, dest)
+            at = ordinal + (stop == 0)
+            return cost + self.serve(_Dwell(k, pos, stop, at, self.arrival_key(k, stop, at), on, off, 0.0, 0.0,
+                                            queues, dest))
         if stop == 0:
             riders, to_alight = rules.riders_at_arrival(0, onboard, 0.0)
             key = self.arrival_key(k, 0, ordinal + 1)
-            return cost + self.serve(k, (pos, 0, ordinal + 1, key, riders, to_alight, 0.0, 0.0, queues))
+            return cost + self.serve(_Dwell(k, pos, 0, ordinal + 1, key, riders, to_alight, 0.0, 0.0, queues, dest))
         total = 0.0
         key = self.arrival_key(k, stop, ordinal)
         for a, pa in self.alight if self.shares is None else self.alight_at(stop, onboard):
             riders, to_alight = rules.riders_at_arrival(stop, onboard, a)
-            total += pa * self.serve(k, (pos, stop, ordinal, key, riders, to_alight, 0.0, 0.0, queues))
+            total += pa * self.serve(_Dwell(k, pos, stop, ordinal, key, riders, to_alight, 0.0, 0.0, queues, dest))
         return cost + total
 
     def arrival_key(self, arrival_s: int, stop: int, ordinal: int) -> int:
@@ -543,132 +592,106 @@ class _Solver:
         m = self.model
         return rules.arrival_key_s(arrival_s, sched[0], sched[1], m.extra_dwell, m.schedule_mode or stop == 0)
 
-    def v_dwell(self, k: int, node: _Node) -> float:
-        """Value of a dwelling node at second ``k``; the same for :class:`_ODSolver`'s longer nodes."""
-        if k == self.end:
-            return self.terminal(node[0])
-        key = (k, 1, *node)
-        memo = self.memo
-        if key in memo:
-            return memo[key]
+    def v_dwell(self, node: _Dwell) -> float:
+        """Value of a dwelling node: the best of the rules' departure options."""
+        if node.k == self.end:
+            return self.terminal(node.pos_m)
+        memo = self.dwell_memo
+        best = memo.get(node)
+        if best is not None:
+            return best
         best = _INF
-        for option in self.departure_options(k, node):
-            v = self.q_dwell(k, node, option)
+        for option in self.departure_options(node):
+            v = self.q_dwell(node, option)
             if v < best:
                 best = v
-        memo[key] = best
+        memo[node] = best
         return best
 
-    def departure_options(self, k: int, node: _Node) -> tuple[int, ...]:
-        """The rules' departure options (:func:`safestop.model.rules.departure_option`) at second ``k``."""
-        stop, ordinal, arrival_s, onboard, to_alight = node[1:6]
-        queues = node[8]
-        m = self.model
-        sched = self.sched(ordinal, stop)
+    def departure_options(self, node: _Dwell) -> tuple[int, ...]:
+        """The rules' departure options (:func:`safestop.model.rules.departure_option`) of ``node``."""
+        stop = node.stop
+        sched = self.sched(node.ordinal, stop)
         if sched is None:
             return (0,)
-        done = rules.doors_done(to_alight, queues[self.slot[stop]], onboard, m.capacity)
-        return rules.OPTIONS[rules.departure_option(
-            k, arrival_s, sched[0], sched[1], to_alight, done, m.schedule_mode or stop == 0, m.extra_dwell,
-            m.max_hold, m.max_late_dwell)]
-
-    def q_dwell(self, k: int, node: _DwellNode, option: int) -> float:
         m = self.model
-        pos, stop = node[0], node[1]
+        to_alight = node.to_alight
+        done = rules.doors_done(to_alight, node.queues[self.slot[stop]], node.onboard, m.capacity)
+        return rules.OPTIONS[rules.departure_option(
+            node.k, node.arrival_key_s, sched[0], sched[1], to_alight, done, m.schedule_mode or stop == 0,
+            m.extra_dwell, m.max_hold, m.max_late_dwell)]
+
+    def q_dwell(self, node: _Dwell, option: int) -> float:
+        """Value of a dwelling node's departure ``option`` (1: depart, 0: stay)."""
+        m = self.model
+        k, pos, stop = node.k, node.pos_m, node.stop
         cost = m.a2 * (self.pd[k - self.t0] - pos)
         if stop != 0:
             cost += m.a3 * m.speed_cost[option]
         if option == 1:
             nxt_stop = (stop + 1) % m.n_stops
             nxt = pos + rules.move_m(1, m.lam, self.c_to[nxt_stop])  # onto the next segment, at its step
-            return cost + sum(p * self.v_move(k + 1, nxt, 1, nxt_stop, node[2], node[4], q)
-                              for q, p in self.branch(k + 1, node[8]))
-        return cost + self.serve(k, node)
+            dest = node.dest
+            if self.od:
+                # riders a forced departure did not let off alight at the next stop
+                dest = rules.od_depart(dest, int(node.to_alight), nxt_stop)
+            return cost + sum(p * self.v_move(k + 1, nxt, 1, nxt_stop, node.ordinal, node.onboard, q, dest)
+                              for q, p in self.branch(k + 1, node.queues))
+        return cost + self.serve(node)
 
-    def serve(self, k: int, node: _DwellNode) -> float:
-        """One second of alighting and boarding at second ``k``, then the next second's value."""
+    def serve(self, node: _Dwell) -> float:
+        """One second of alighting and boarding, then the next second's value.
+
+        The boarding door is the rate rule's, or with boarding times per rider a branch on whether
+        the boarding in progress completes: ``node.board_credit`` is then the door's elapsed seconds,
+        what the controller observes (not the rider's time), and a second of door work completes the
+        boarding with the hazard ``P(s = e | s >= e)`` of the elapsed seconds ``e`` after it
+        (:func:`safestop.model.rules.boarding_hazard`). With ``alighting.od`` the boarders'
+        destinations are branched on too (:meth:`board_outcomes`).
+        """
         m = self.model
-        pos, stop, ordinal, arrival_s, onboard, to_alight, board_credit, alight_credit, queues = node
+        k, pos, stop, ordinal, arrival_s, onboard, to_alight, board_credit, alight_credit, queues, dest = node
         n, alight_credit = rules.alight_step(to_alight, alight_credit, m.alight_rate)
         if n:
             to_alight -= n
             onboard -= n
-        value = 0.0
         slot = self.slot[stop]
         queue = queues[slot]
+        scheduled = self.sched(ordinal, stop) is not None
+        doors: list[tuple[float, float, float]]
         if self.per_rider:
-            return self._serve_per_rider(k, node, onboard, to_alight, alight_credit)
-        n, board_credit = rules.board_step(queue, m.capacity - onboard, board_credit, m.board_rate,
-                                           self.sched(ordinal, stop) is not None)
-        if n:
-            onboard += n
-            queues = (*queues[:slot], queue - n, *queues[slot + 1:])
-            value -= m.a1 * n * (self.end - 1 - k)
-        return value + sum(
-            p * self.v_dwell(k + 1, (pos, stop, ordinal, arrival_s, onboard, to_alight, board_credit, alight_credit, q))
-            for q, p in self.branch(k + 1, queues)
-        )
-
-    def _serve_per_rider(self, k: int, node: _DwellNode, onboard: float, to_alight: float,
-                         alight_credit: float) -> float:
-        """The boarding door of :meth:`serve` with boarding times per rider (after this second's alighting).
-
-        ``node``'s board_credit field is the door's elapsed seconds on the boarding in progress: what
-        the controller observes, not the rider's time. A second of door work completes the boarding
-        with the hazard ``P(s = e | s >= e)`` of the elapsed seconds ``e`` after it
-        (:func:`safestop.model.rules.boarding_hazard`), which the program branches on.
-        """
-        m = self.model
-        pos, stop, ordinal, arrival_s, _, _, elapsed, _, queues = node
-        slot = self.slot[stop]
-        queue = queues[slot]
-        worked = rules.board_time_step(queue, m.capacity - onboard, int(elapsed), self.sched(ordinal, stop) is not None)
-        if worked:
-            h = self.hazard[worked]
-            doors = [(p, *rules.board_time_end(worked, done)) for done, p in ((True, h), (False, 1.0 - h)) if p > 0.0]
+            worked = rules.board_time_step(queue, m.capacity - onboard, int(board_credit), scheduled)
+            if worked:
+                h = self.hazard[worked]
+                doors = []
+                for done, chance in ((True, h), (False, 1.0 - h)):
+                    if chance > 0.0:
+                        riders_on, elapsed = rules.board_time_end(worked, done)
+                        doors.append((chance, riders_on, float(elapsed)))
+            else:
+                doors = [(1.0, 0, 0.0)]
         else:
-            doors = [(1.0, 0, 0)]
+            doors = [(1.0, *rules.board_step(queue, m.capacity - onboard, board_credit, m.board_rate, scheduled))]
         total = 0.0
-        for p_door, n, after in doors:
+        for p_door, boarded, door in doors:
             value, riders, q_now = 0.0, onboard, queues
-            if n:
-                riders = onboard + n
-                q_now = (*queues[:slot], queue - n, *queues[slot + 1:])
-                value = -m.a1 * n * (self.end - 1 - k)
-            total += p_door * (value + sum(
-                p * self.v_dwell(k + 1, (pos, stop, ordinal, arrival_s, riders, to_alight, float(after), alight_credit,
-                                         q))
-                for q, p in self.branch(k + 1, q_now)
-            ))
+            if boarded:
+                riders = onboard + boarded
+                q_now = (*queues[:slot], queue - boarded, *queues[slot + 1:])
+                value = -m.a1 * boarded * (self.end - 1 - k)
+            branches = self.branch(k + 1, q_now)
+            if boarded and self.od:  # the expectation also over the boarders' destinations
+                after = sum(pb * sum(p * self.v_dwell(_Dwell(k + 1, pos, stop, ordinal, arrival_s, riders, to_alight,
+                                                             door, alight_credit, q, to)) for q, p in branches)
+                            for to, pb in self.board_outcomes(stop, int(boarded), dest))
+            else:
+                after = sum(p * self.v_dwell(_Dwell(k + 1, pos, stop, ordinal, arrival_s, riders, to_alight, door,
+                                                    alight_credit, q, dest)) for q, p in branches)
+            total += p_door * (value + after)
         return total
 
-
-_ODNode = tuple[float, int, int, int, float, float, float, float, tuple[float, ...], tuple[int, ...]]
-"""A dwelling node with an origin-destination table: :data:`_DwellNode` and the riders on board by destination."""
-
-
-class _ODSolver(_Solver):
-    """The general program with origin-destination alighting (``alighting.od``, docs/model.md).
-
-    Every node also holds the riders on board by destination (``dest``, a tuple of counts a stop,
-    as :attr:`~safestop.model.plant.BusState.onboard_to`): observed at the root, changed by the rules
-    of :mod:`safestop.model.rules` as the plant changes it. Arriving lets off exactly the riders bound
-    for the stop (``od_arrival``: no draw); a boarder's destination is random until it boards and
-    observed from then on, so each boarding is an expectation over the boarders' destinations
-    (:meth:`board_outcomes`); a forced departure's leftovers alight at the next stop (``od_depart``).
-    A subclass, so that the program without a table runs its own code unchanged (a field more in
-    every node and memo key cost the headway dwell several per cent).
-    """
-
-    def __init__(self, problem: LookaheadProblem, relevant: list[int] | None = None) -> None:
-        super().__init__(problem, relevant)
-        self._board_to: dict[tuple[int, int], list[tuple[tuple[int, ...], float]]] = {}
-        if len(self.bus.onboard_to) != self.model.n_stops:
-            raise ValueError(f"bus {self.bus.index}: BusState.onboard_to must hold the riders on board by "
-                             f"destination ({self.model.n_stops} counts) with alighting.od")
-
-    def board_outcomes(self, stop: int, n: int) -> list[tuple[tuple[int, ...], float]]:
-        """The destinations of ``n`` riders boarding at ``stop`` together: (their stops, probability).
+    def board_outcomes(self, stop: int, n: int, dest: tuple[int, ...]) -> list[tuple[tuple[int, ...], float]]:
+        """With ``alighting.od``: ``dest`` after ``n`` riders board at ``stop`` together, with its probability.
 
         Each rider's destination is a draw of the stop's row (:func:`safestop.model.rules.destination_distribution`,
         as the plant draws it), exactly also for a certainty-equivalent problem (a destination has no
@@ -677,8 +700,8 @@ class _ODSolver(_Solver):
         for it, so outcomes that differ only there are merged.
         """
         key = (stop, n)
-        out = self._board_to.get(key)
-        if out is None:
+        joint = self._board_to.get(key)
+        if joint is None:
             dists = self.model.destinations
             assert dists is not None
             dist = dists[stop]
@@ -686,149 +709,19 @@ class _ODSolver(_Solver):
             for j, p in zip(dist.values.tolist(), dist.probs.tolist(), strict=True):
                 jj = j if j and j in self.slot else -1
                 single[jj] = single.get(jj, 0.0) + p
-            joint: dict[tuple[int, ...], float] = {(): 1.0}
+            combos: dict[tuple[int, ...], float] = {(): 1.0}
             for _ in range(n):
                 nxt: dict[tuple[int, ...], float] = {}
-                for stops, p in joint.items():
+                for stops, p in combos.items():
                     for j, pj in single.items():
                         combo = tuple(sorted((*stops, j))) if j >= 0 else stops
                         nxt[combo] = nxt.get(combo, 0.0) + p * pj
-                joint = nxt
-            out = list(joint.items())
-            self._board_to[key] = out
-        return out
-
-    def arrival_value(self, k: int, pos: float, queue: float) -> float:
-        """As :meth:`_Solver.arrival_value`; the target's alighting is known: the riders bound for it."""
-        fast = self._arrival_without_chance(k, pos, queue)
-        if fast is None and self.per_rider and self.random_board_time:
-            fast = self._arrival_renewal(k, pos, queue)
-        if fast is not None:
-            return fast
-        bus = self.bus
-        return self.q_move(k, pos, 1, bus.stop, bus.ordinal, bus.onboard, (queue,), 0, bus.onboard_to)
-
-    def q_root(self, level: int) -> float:
-        bus = self.bus
-        queues = tuple(float(self.queues0[m]) for m in self.rel)
-        if bus.mode == MOVE:
-            return self.q_move(self.t0, bus.position_m, bus.level, bus.stop, bus.ordinal, bus.onboard, queues, level,
-                               bus.onboard_to)
-        assert bus.mode == DWELL
-        board_credit = bus.board_credit
-        if self.model.board_time is not None and not self.per_rider:
-            # certainty-equivalent door at the mean rate: the elapsed seconds as a share of a mean boarding
-            board_credit = min(1.0, board_credit * self.model.board_rate)
-        node: _ODNode = (bus.position_m, bus.stop, bus.ordinal, self.arrival_key(bus.arrival_s, bus.stop, bus.ordinal),
-                         bus.onboard, bus.to_alight, board_credit, bus.alight_credit, queues, bus.onboard_to)
-        return self.q_dwell(self.t0, node, level)
-
-    def v_move(self, k: int, pos: float, level: int, stop: int, ordinal: int, onboard: float,
-               queues: tuple[float, ...], dest: tuple[int, ...] = ()) -> float:
-        if k == self.end:
-            return self.terminal(pos)
-        key = (k, 0, pos, level, stop, ordinal, onboard, queues, dest)
-        memo = self.memo
-        if key in memo:
-            return memo[key]
-        distance = self.zone_start(stop, ordinal) - pos
-        best = _INF
-        for i in rules.moving_levels(level, self.model.n_levels, distance, self.lam * self.c_to[stop]):
-            v = self.q_move(k, pos, level, stop, ordinal, onboard, queues, i, dest)
-            if v < best:
-                best = v
-        memo[key] = best
-        return best
-
-    def q_move(self, k: int, pos: float, level: int, stop: int, ordinal: int, onboard: float,
-               queues: tuple[float, ...], i: int, dest: tuple[int, ...] = ()) -> float:
-        m = self.model
-        cost = m.a2 * (self.pd[k - self.t0] - pos) + m.a3 * m.speed_cost[i]
-        if i:
-            nxt = pos + rules.move_m(i, m.lam, self.c_to[stop])
-            return cost + sum(p * self.v_move(k + 1, nxt, i, stop, ordinal, onboard, q, dest)
-                              for q, p in self.branch(k + 1, queues))
-        # Stopping: exactly the riders bound for the stop alight (the depot empties the bus).
-        on, off, dest = rules.od_arrival(stop, onboard, dest)
-        at = ordinal + (stop == 0)
-        node: _ODNode = (pos, stop, at, self.arrival_key(k, stop, at), on, off, 0.0, 0.0, queues, dest)
-        return cost + self.serve(k, node)
-
-    def q_dwell(self, k: int, node: Any, option: int) -> float:
-        m = self.model
-        typed: _ODNode = node
-        pos, stop = typed[0], typed[1]
-        cost = m.a2 * (self.pd[k - self.t0] - pos)
-        if stop != 0:
-            cost += m.a3 * m.speed_cost[option]
-        if option == 1:
-            nxt_stop = (stop + 1) % m.n_stops
-            nxt = pos + rules.move_m(1, m.lam, self.c_to[nxt_stop])  # onto the next segment, at its step
-            # riders a forced departure did not let off alight at the next stop
-            dest = rules.od_depart(typed[9], int(typed[5]), nxt_stop)
-            return cost + sum(p * self.v_move(k + 1, nxt, 1, nxt_stop, typed[2], typed[4], q, dest)
-                              for q, p in self.branch(k + 1, typed[8]))
-        return cost + self.serve(k, node)
-
-    def serve(self, k: int, node: Any) -> float:
-        """One second of the doors, as :meth:`_Solver.serve`; the boarders' destinations are branched on."""
-        m = self.model
-        typed: _ODNode = node
-        pos, stop, ordinal, arrival_s, onboard, to_alight, board_credit, alight_credit, queues, dest = typed
-        n, alight_credit = rules.alight_step(to_alight, alight_credit, m.alight_rate)
-        if n:
-            to_alight -= n
-            onboard -= n
-        value = 0.0
-        slot = self.slot[stop]
-        queue = queues[slot]
-        if self.per_rider:
-            return self._serve_per_rider_od(k, typed, onboard, to_alight, alight_credit)
-        n, board_credit = rules.board_step(queue, m.capacity - onboard, board_credit, m.board_rate,
-                                           self.sched(ordinal, stop) is not None)
-        if not n:
-            return value + sum(p * self.v_dwell(k + 1, (pos, stop, ordinal, arrival_s, onboard, to_alight,
-                                                        board_credit, alight_credit, q, dest))
-                               for q, p in self.branch(k + 1, queues))
-        onboard += n
-        queues = (*queues[:slot], queue - n, *queues[slot + 1:])
-        value -= m.a1 * n * (self.end - 1 - k)
-        return value + sum(pb * sum(
-            p * self.v_dwell(k + 1, (pos, stop, ordinal, arrival_s, onboard, to_alight, board_credit, alight_credit,
-                                     q, rules.od_board(dest, stops)))
-            for q, p in self.branch(k + 1, queues)) for stops, pb in self.board_outcomes(stop, int(n)))
-
-    def _serve_per_rider_od(self, k: int, node: _ODNode, onboard: float, to_alight: float,
-                            alight_credit: float) -> float:
-        """:meth:`_Solver._serve_per_rider` with the boarder's destination branched on as it boards."""
-        m = self.model
-        pos, stop, ordinal, arrival_s, _, _, elapsed, _, queues, dest = node
-        slot = self.slot[stop]
-        queue = queues[slot]
-        worked = rules.board_time_step(queue, m.capacity - onboard, int(elapsed), self.sched(ordinal, stop) is not None)
-        if worked:
-            h = self.hazard[worked]
-            doors = [(p, *rules.board_time_end(worked, done)) for done, p in ((True, h), (False, 1.0 - h)) if p > 0.0]
-        else:
-            doors = [(1.0, 0, 0)]
-        total = 0.0
-        for p_door, n, after in doors:
-            value, riders, q_now = 0.0, onboard, queues
-            outcomes: list[tuple[tuple[int, ...], float]] = [((), 1.0)]
-            if n:
-                riders = onboard + n
-                q_now = (*queues[:slot], queue - n, *queues[slot + 1:])
-                value = -m.a1 * n * (self.end - 1 - k)
-                outcomes = self.board_outcomes(stop, n)
-            total += p_door * (value + sum(pb * sum(
-                p * self.v_dwell(k + 1, (pos, stop, ordinal, arrival_s, riders, to_alight, float(after), alight_credit,
-                                         q, rules.od_board(dest, stops)))
-                for q, p in self.branch(k + 1, q_now)) for stops, pb in outcomes))
-        return total
+                combos = nxt
+            joint = list(combos.items())
+            self._board_to[key] = joint
+        return [(rules.od_board(dest, stops), p) for stops, p in joint]
 
 
 def _make_solver(problem: LookaheadProblem, relevant: list[int] | None = None) -> _Solver:
-    """The general program for ``problem``: with an origin-destination table, :class:`_ODSolver`."""
-    if problem.model.od:
-        return _ODSolver(problem, relevant)
+    """The general program for ``problem`` (with an origin-destination table or not)."""
     return _Solver(problem, relevant)

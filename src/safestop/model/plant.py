@@ -495,4 +495,5 @@ def transition(
 
 def levels_as_speeds(model: PlantModel, levels: Sequence[int]) -> np.ndarray:
     """Speed levels u (not indices) of ``levels``."""
-    return np.asarray(levels, dtype=float) * model.lam
+    speeds: np.ndarray = np.asarray(levels, dtype=float) * model.lam
+    return speeds
