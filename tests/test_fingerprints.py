@@ -11,10 +11,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import pytest
-
 import numpy as np
 import pandas as pd
+import pytest
 
 from fingerprints import CASES, FLOAT_DECIMALS, fingerprint, table_digest
 

@@ -8,7 +8,6 @@ same whatever else the run does) and, by the look-ahead controller, to take exac
 from __future__ import annotations
 
 import math
-
 from dataclasses import dataclass
 from functools import cached_property
 
