@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -289,7 +290,7 @@ class _Dwell(NamedTuple):
     alight_credit: float
     queues: tuple[float, ...]
     """The queues of the relevant stops, in the order of :attr:`_Solver.rel`."""
-    dest: tuple[int, ...]
+    dest: tuple[int, ...] = ()
 
 
 class _Solver:
@@ -324,10 +325,13 @@ class _Solver:
             if bus.mode == MOVE:
                 self.c_to[bus.stop] = bus.traffic_mps
         self.lam = model.lam
+        self.n_levels = model.n_levels
+        self.period = model.period
         self.pd = problem.desired_m
         self.move_memo: dict[tuple[object, ...], float] = {}
         self.dwell_memo: dict[_Dwell, float] = {}
         self._sched: dict[tuple[int, int], tuple[int, int] | None] = {}
+        self._zone: dict[tuple[int, int], float] = {}
         self._batch: dict[tuple[int, int], list[tuple[float, float]]] = {}
         self._joint: dict[int, list[tuple[tuple[float, ...], float]]] = {}
         self.rel = relevant if relevant is not None else self._relevant_stops()
@@ -353,6 +357,23 @@ class _Solver:
         if self.od and len(bus.onboard_to) != model.n_stops:
             raise ValueError(f"bus {bus.index}: BusState.onboard_to must hold the riders on board by "
                              f"destination ({model.n_stops} counts) with alighting.od")
+
+    # The moving program's constants, computed as the rules compute them, once a problem needs
+    # them (the shortcuts that call the program for a value or two never do).
+    @cached_property
+    def step_to(self) -> list[float]:
+        """The lattice step (metres at level 1) on the segment ending at each stop."""
+        return [self.lam * c for c in self.c_to]
+
+    @cached_property
+    def move_to(self) -> list[list[float]]:
+        """``move_to[m][i]``: the metres a second at level ``i`` on the segment ending at stop ``m``."""
+        return [[rules.move_m(i, self.lam, c) for i in range(self.n_levels + 1)] for c in self.c_to]
+
+    @cached_property
+    def speed_term(self) -> list[float]:
+        """``a3 s(i)`` of each level ``i``: the speed term of J."""
+        return [self.model.a3 * s for s in self.model.speed_cost]
 
     @property
     def nodes(self) -> int:
@@ -397,8 +418,12 @@ class _Solver:
         return self._sched[key]
 
     def zone_start(self, stop: int, ordinal: int) -> float:
-        m = self.model
-        return rules.zone_start_m(ordinal, stop, m.theta[stop], m.loop_m, m.delta)
+        key = (stop, ordinal)
+        start = self._zone.get(key)
+        if start is None:
+            m = self.model
+            start = self._zone[key] = rules.zone_start_m(ordinal, stop, m.theta[stop], m.loop_m, m.delta)
+        return start
 
     def batch(self, stop: int, t: int) -> list[tuple[float, float]]:
         """Distribution of the arrival batch at ``stop`` at time ``t`` (a batch time)."""
@@ -413,7 +438,7 @@ class _Solver:
 
     def branch(self, k: int, queues: tuple[float, ...]) -> list[tuple[tuple[float, ...], float]]:
         """The relevant queues at second ``k`` after its arrival batch, with their probabilities."""
-        if k >= self.end or k % self.model.period:
+        if k >= self.end or k % self.period:
             return [(queues, 1.0)]
         joint = self._joint.get(k)
         if joint is None:
@@ -550,7 +575,7 @@ class _Solver:
             return best
         distance = self.zone_start(stop, ordinal) - pos
         best = _INF
-        for i in rules.moving_levels(level, self.model.n_levels, distance, self.lam * self.c_to[stop]):
+        for i in rules.moving_levels(level, self.n_levels, distance, self.step_to[stop]):
             v = self.q_move(k, pos, level, stop, ordinal, onboard, queues, dest, i)
             if v < best:
                 best = v
@@ -560,10 +585,11 @@ class _Solver:
     def q_move(self, k: int, pos: float, level: int, stop: int, ordinal: int, onboard: float,
                queues: tuple[float, ...], dest: tuple[int, ...], i: int) -> float:
         """Value of choosing level ``i`` for a moving bus at second ``k``."""
-        m = self.model
-        cost = m.a2 * (self.pd[k - self.t0] - pos) + m.a3 * m.speed_cost[i]
+        cost = self.model.a2 * (self.pd[k - self.t0] - pos) + self.speed_term[i]
         if i:
-            nxt = pos + rules.move_m(i, m.lam, self.c_to[stop])
+            nxt = pos + self.move_to[stop][i]
+            if k + 1 >= self.end or (k + 1) % self.period:  # no arrival batch: the one branch of branch()
+                return cost + self.v_move(k + 1, nxt, i, stop, ordinal, onboard, queues, dest)
             return cost + sum(p * self.v_move(k + 1, nxt, i, stop, ordinal, onboard, q, dest)
                               for q, p in self.branch(k + 1, queues))
         # Stopping: the bus dwells from this second on.
@@ -630,11 +656,13 @@ class _Solver:
             cost += m.a3 * m.speed_cost[option]
         if option == 1:
             nxt_stop = (stop + 1) % m.n_stops
-            nxt = pos + rules.move_m(1, m.lam, self.c_to[nxt_stop])  # onto the next segment, at its step
+            nxt = pos + self.move_to[nxt_stop][1]  # onto the next segment, at its step
             dest = node.dest
             if self.od:
                 # riders a forced departure did not let off alight at the next stop
                 dest = rules.od_depart(dest, int(node.to_alight), nxt_stop)
+            if k + 1 >= self.end or (k + 1) % self.period:  # no arrival batch
+                return cost + self.v_move(k + 1, nxt, 1, nxt_stop, node.ordinal, node.onboard, node.queues, dest)
             return cost + sum(p * self.v_move(k + 1, nxt, 1, nxt_stop, node.ordinal, node.onboard, q, dest)
                               for q, p in self.branch(k + 1, node.queues))
         return cost + self.serve(node)
