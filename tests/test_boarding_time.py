@@ -175,9 +175,9 @@ def test_a_rider_counts_as_boarded_in_the_second_its_boarding_completes(make_sce
     state = _dwelling(model, 150, 1)
     drv = driver(model, state, scripted(board_times={(0, 0): 2}))
     drv.step([0])
-    assert state.buses[0].onboard == 0 and state.queues[1] == 1 and state.buses[0].board_credit == 1
+    assert state.buses[0].onboard == 0 and state.queues[1] == 1 and state.buses[0].board_elapsed_s == 1
     drv.step([0])
-    assert state.buses[0].onboard == 1 and state.queues[1] == 0 and state.buses[0].board_credit == 0
+    assert state.buses[0].onboard == 1 and state.queues[1] == 0 and state.buses[0].board_elapsed_s == 0
     assert [ev.t_s for ev in drv.of_kind(Boarded)] == [151]
 
 
@@ -198,12 +198,12 @@ def test_a_departure_abandons_the_boarding_in_progress_and_uses_its_draw_up(make
     drv = driver(model, state, exo)
     drv.run(5)  # 165-167 the first rider, 168-169 two seconds of the second's 4; departs at 170
     assert [ev.t_s for ev in drv.of_kind(Boarded)] == [167]
-    assert state.buses[0].board_credit == 2
+    assert state.buses[0].board_elapsed_s == 2
     drv.step([1])
     (dep,) = drv.of_kind(Departed)
     assert dep.t_s == 170 and dep.left_behind == 1  # the rider stays at the head of the queue
     bus = state.buses[0]
-    assert bus.mode == MOVE and bus.board_credit == 0 and bus.boardings == 2
+    assert bus.mode == MOVE and bus.board_elapsed_s == 0 and bus.boardings == 2
     # at the next stop the door starts the bus's third boarding: draw 2, not draw 1 again
     state.queues[2] = 1
     drv.run_until(lambda s: s.buses[0].mode == DWELL)
@@ -220,14 +220,14 @@ def test_a_queue_that_runs_out_abandons_the_boarding_in_progress(make_scenario, 
     other = state.buses[1]
     other.mode, other.stop, other.arrival_s, other.position_m = DWELL, 1, 150, model.theta[1]
     other.traffic_mps = other.traffic_draw_mps = 5.0
-    other.board_credit, other.boardings = 2.0, 1  # two seconds into its first boarding
+    other.board_elapsed_s, other.boardings = 2, 1  # two seconds into its first boarding
     exo = scripted(board_times={(1, 0): 10, (0, 0): 1, (0, 1): 1})
     drv = driver(model, state, exo)
     drv.run(2)
     assert [(ev.bus, ev.t_s) for ev in drv.of_kind(Boarded)] == [(0, 152), (0, 153)]
-    assert other.board_credit == 4
+    assert other.board_elapsed_s == 4
     drv.run(1)
-    assert other.board_credit == 0 and other.onboard == 0 and other.boardings == 1
+    assert other.board_elapsed_s == 0 and other.onboard == 0 and other.boardings == 1
     state.queues[1] = 1  # a new rider: bus 1 starts its second boarding, with draw 1
     drv.run(1)
     assert (1, 1, 1) in exo.boarding_calls
@@ -404,7 +404,7 @@ def _agree(model: PlantModel, state: PlantState, horizon_s: int) -> float:
 def test_the_program_equals_the_oracle_dwelling_with_a_queue(bellaire_data, t_s, elapsed):
     model = _oracle_model(bellaire_data)
     state = _dwelling(model, t_s, 3, onboard=2)
-    state.buses[0].board_credit = float(elapsed)
+    state.buses[0].board_elapsed_s = elapsed
     _agree(model, state, 7)
 
 
@@ -451,7 +451,7 @@ def test_the_program_equals_the_oracle_in_headway_mode_where_the_release_waits_f
     # which is when the boarding in progress and the queue behind it are through.
     model = _oracle_model(bellaire_data, mode="headway", max_hold_s=30)
     state = _dwelling(model, 168, 2, onboard=1)
-    state.buses[0].board_credit = float(elapsed)
+    state.buses[0].board_elapsed_s = elapsed
     _agree(model, state, 7)
 
 

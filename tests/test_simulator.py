@@ -333,13 +333,15 @@ def _check_second(model: PlantModel, before: PlantState, levels: list[int], afte
             if model.board_time is None:
                 on, credit = rules.board_step(before.queues[bus.stop], space, bus.board_credit, model.board_rate,
                                               can_board)
+                assert new.board_credit == credit and new.board_elapsed_s == 0
             else:  # boarding times per rider: the door's elapsed seconds and the bus's n-th boarding's draw
-                worked = rules.board_time_step(before.queues[bus.stop], space, int(bus.board_credit), can_board)
+                worked = rules.board_time_step(before.queues[bus.stop], space, bus.board_elapsed_s, can_board)
                 n = bus.boardings if worked == 1 else bus.boardings - 1
                 done = bool(worked) and exo.boarding_done(h, n, worked, model.board_time)
-                on, credit = rules.board_time_end(worked, done)
+                on, elapsed = rules.board_time_end(worked, done)
                 assert new.boardings == bus.boardings + (worked == 1)
-            assert boarded.get((h, bus.stop), 0) == on and new.board_credit == credit
+                assert new.board_elapsed_s == elapsed and new.board_credit == 0.0
+            assert boarded.get((h, bus.stop), 0) == on
             assert new.onboard == bus.onboard - off + on and new.to_alight == bus.to_alight - off
             if model.od:  # the boarders join the riders bound for their destinations
                 assert new.onboard_to == rules.od_board(bus.onboard_to, bound_for.get((h, bus.stop), ()))

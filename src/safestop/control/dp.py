@@ -286,7 +286,9 @@ class _Dwell(NamedTuple):
     onboard: float
     to_alight: float
     board_credit: float
-    """The boarding door's credit under the rate rule; with boarding times per rider its elapsed seconds."""
+    """The boarding door's credit under the rate rule (:attr:`~safestop.model.plant.BusState.board_credit`)."""
+    board_elapsed_s: int
+    """With boarding times per rider: the boarding door's elapsed seconds (``BusState.board_elapsed_s``)."""
     alight_credit: float
     queues: tuple[float, ...]
     """The queues of the relevant stops, in the order of :attr:`_Solver.rel`."""
@@ -344,8 +346,8 @@ class _Solver:
             self.alight = list(zip(dist.values.tolist(), dist.probs.tolist(), strict=True))
         self.shares = model.scenario.alighting.share
         # Boarding times per rider: the exact program branches each second of door work on whether
-        # the boarding completes (the hazard of its elapsed seconds, which the node's board_credit
-        # field holds); certainty-equivalent, the door is the rate rule's at the mean rate 1 / E[s].
+        # the boarding completes (the hazard of its elapsed seconds, the node's board_elapsed_s);
+        # certainty-equivalent, the door is the rate rule's at the mean rate 1 / E[s].
         self.per_rider = model.board_time is not None and not problem.certainty_equivalent
         self.hazard = model.board_hazard
         self.random_board_time = model.board_time is not None and len(model.board_time.values) > 1
@@ -551,13 +553,13 @@ class _Solver:
             return self.q_move(self.t0, bus.position_m, bus.level, bus.stop, bus.ordinal, bus.onboard, queues,
                                self.dest0, level)
         assert bus.mode == DWELL
-        board_credit = bus.board_credit
+        board_credit, elapsed = bus.board_credit, bus.board_elapsed_s
         if self.model.board_time is not None and not self.per_rider:
             # certainty-equivalent door at the mean rate: the elapsed seconds as a share of a mean boarding
-            board_credit = min(1.0, board_credit * self.model.board_rate)
+            board_credit, elapsed = min(1.0, elapsed * self.model.board_rate), 0
         node = _Dwell(self.t0, bus.position_m, bus.stop, bus.ordinal,
                       self.arrival_key(bus.arrival_s, bus.stop, bus.ordinal), bus.onboard, bus.to_alight,
-                      board_credit, bus.alight_credit, queues, self.dest0)
+                      board_credit, elapsed, bus.alight_credit, queues, self.dest0)
         return self.q_dwell(node, level)
 
     def v_move(self, k: int, pos: float, level: int, stop: int, ordinal: int, onboard: float,
@@ -597,17 +599,19 @@ class _Solver:
             # exactly the riders bound for the stop alight (the depot empties the bus): no draw
             on, off, dest = rules.od_arrival(stop, onboard, dest)
             at = ordinal + (stop == 0)
-            return cost + self.serve(_Dwell(k, pos, stop, at, self.arrival_key(k, stop, at), on, off, 0.0, 0.0,
-                                            queues, dest))
+            return cost + self.serve(_Dwell(k, pos, stop, at, self.arrival_key(k, stop, at), on, off, 0.0, 0,
+                                            0.0, queues, dest))
         if stop == 0:
             riders, to_alight = rules.riders_at_arrival(0, onboard, 0.0)
             key = self.arrival_key(k, 0, ordinal + 1)
-            return cost + self.serve(_Dwell(k, pos, 0, ordinal + 1, key, riders, to_alight, 0.0, 0.0, queues, dest))
+            return cost + self.serve(_Dwell(k, pos, 0, ordinal + 1, key, riders, to_alight, 0.0, 0, 0.0, queues,
+                                            dest))
         total = 0.0
         key = self.arrival_key(k, stop, ordinal)
         for a, pa in self.alight if self.shares is None else self.alight_at(stop, onboard):
             riders, to_alight = rules.riders_at_arrival(stop, onboard, a)
-            total += pa * self.serve(_Dwell(k, pos, stop, ordinal, key, riders, to_alight, 0.0, 0.0, queues, dest))
+            total += pa * self.serve(_Dwell(k, pos, stop, ordinal, key, riders, to_alight, 0.0, 0, 0.0, queues,
+                                               dest))
         return cost + total
 
     def arrival_key(self, arrival_s: int, stop: int, ordinal: int) -> int:
@@ -671,14 +675,15 @@ class _Solver:
         """One second of alighting and boarding, then the next second's value.
 
         The boarding door is the rate rule's, or with boarding times per rider a branch on whether
-        the boarding in progress completes: ``node.board_credit`` is then the door's elapsed seconds,
+        the boarding in progress completes: ``node.board_elapsed_s`` is the door's elapsed seconds,
         what the controller observes (not the rider's time), and a second of door work completes the
         boarding with the hazard ``P(s = e | s >= e)`` of the elapsed seconds ``e`` after it
         (:func:`safestop.model.rules.boarding_hazard`). With ``alighting.od`` the boarders'
         destinations are branched on too (:meth:`board_outcomes`).
         """
         m = self.model
-        k, pos, stop, ordinal, arrival_s, onboard, to_alight, board_credit, alight_credit, queues, dest = node
+        (k, pos, stop, ordinal, arrival_s, onboard, to_alight, board_credit, elapsed_s, alight_credit, queues,
+         dest) = node
         n, alight_credit = rules.alight_step(to_alight, alight_credit, m.alight_rate)
         if n:
             to_alight -= n
@@ -686,22 +691,23 @@ class _Solver:
         slot = self.slot[stop]
         queue = queues[slot]
         scheduled = self.sched(ordinal, stop) is not None
-        doors: list[tuple[float, float, float]]
+        doors: list[tuple[float, float, float, int]]  # (chance, riders on, the door's credit, its elapsed seconds)
         if self.per_rider:
-            worked = rules.board_time_step(queue, m.capacity - onboard, int(board_credit), scheduled)
+            worked = rules.board_time_step(queue, m.capacity - onboard, elapsed_s, scheduled)
             if worked:
                 h = self.hazard[worked]
                 doors = []
                 for done, chance in ((True, h), (False, 1.0 - h)):
                     if chance > 0.0:
                         riders_on, elapsed = rules.board_time_end(worked, done)
-                        doors.append((chance, riders_on, float(elapsed)))
+                        doors.append((chance, riders_on, 0.0, elapsed))
             else:
-                doors = [(1.0, 0, 0.0)]
+                doors = [(1.0, 0, 0.0, 0)]
         else:
-            doors = [(1.0, *rules.board_step(queue, m.capacity - onboard, board_credit, m.board_rate, scheduled))]
+            on, credit = rules.board_step(queue, m.capacity - onboard, board_credit, m.board_rate, scheduled)
+            doors = [(1.0, on, credit, 0)]
         total = 0.0
-        for p_door, boarded, door in doors:
+        for p_door, boarded, credit, elapsed in doors:
             value, riders, q_now = 0.0, onboard, queues
             if boarded:
                 riders = onboard + boarded
@@ -710,11 +716,12 @@ class _Solver:
             branches = self.branch(k + 1, q_now)
             if boarded and self.od:  # the expectation also over the boarders' destinations
                 after = sum(pb * sum(p * self.v_dwell(_Dwell(k + 1, pos, stop, ordinal, arrival_s, riders, to_alight,
-                                                             door, alight_credit, q, to)) for q, p in branches)
+                                                             credit, elapsed, alight_credit, q, to))
+                                     for q, p in branches)
                             for to, pb in self.board_outcomes(stop, int(boarded), dest))
             else:
-                after = sum(p * self.v_dwell(_Dwell(k + 1, pos, stop, ordinal, arrival_s, riders, to_alight, door,
-                                                    alight_credit, q, dest)) for q, p in branches)
+                after = sum(p * self.v_dwell(_Dwell(k + 1, pos, stop, ordinal, arrival_s, riders, to_alight, credit,
+                                                    elapsed, alight_credit, q, dest)) for q, p in branches)
             total += p_door * (value + after)
         return total
 

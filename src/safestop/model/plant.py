@@ -58,8 +58,8 @@ class BusState:
     """One bus. Mutable, but only :func:`advance` changes it; copy with :meth:`copy`."""
 
     __slots__ = (
-        "alight_credit", "arrival_s", "board_credit", "boardings", "index", "level", "mode", "onboard",
-        "onboard_to",
+        "alight_credit", "arrival_s", "board_credit", "board_elapsed_s", "boardings", "index", "level", "mode",
+        "onboard", "onboard_to",
         "ordinal", "position_m", "stop", "to_alight", "traffic_draw_mps", "traffic_mps", "visits",
     )
 
@@ -77,9 +77,11 @@ class BusState:
         # alight at, those at the door (to_alight) left out; a tuple, so copy() may share it.
         # Empty without the table.
         self.onboard_to: tuple[int, ...] = ()
-        # the boarding door: the rate rule's credit, or with boarding times per rider the elapsed
-        # seconds of the boarding in progress (0: the door is free)
+        # the boarding door under the rate rule (rules.board_step): its credit, a fraction of a rider
         self.board_credit: float = 0.0
+        # the boarding door with boarding times per rider (rules.board_time_step): the elapsed
+        # seconds of the boarding in progress, 0 when the door is free
+        self.board_elapsed_s: int = 0
         self.boardings: int = 0  # boardings per rider started: index of the next boarding-time draw
         self.alight_credit: float = 0.0
         self.visits: int = 0  # arrivals at non-depot stops: index of the alighting draw
@@ -123,7 +125,24 @@ class PlantState:
 
 
 class PlantModel:
-    """The constants of a scenario in the form the rules use them, and the rules' queries."""
+    """The constants of a scenario in the form the rules use them, and the rules' queries.
+
+    Some attributes keep the paper's symbols (SPEC.md, docs/model.md), so that the rules read as
+    its equations; what each one holds:
+
+    * ``theta[m]``: the position of stop ``m`` on the loop (m; stop 0 the depot at 0 m), and
+      ``delta`` the half width of a stop's zone (m): a bus is in stop ``m``'s zone when
+      ``theta[m] - delta <= P < theta[m] + delta``, ``P`` modulo ``loop_m`` (the loop's length ``L``).
+    * ``lam``: the step ``lam`` between speed levels. A *level* is an index ``i`` (0 stopped,
+      1 .. ``n_levels`` moving); its *speed level* is ``u = i * lam`` (no unit), and a bus at it moves
+      ``u * c`` metres a second, ``c`` its ``traffic_mps`` (m/s at ``u = 1``). ``U = n_levels * lam``.
+    * ``ud_min``, ``ud_max``: the speed range ``ud = [1, U - lam]`` (speed levels) that J's speed term
+      pulls towards; ``speed_cost[i]`` is that term at level ``i``, ``(u - ud_min)^2 + (u - ud_max)^2``.
+    * ``a1``, ``a2``, ``a3``: J's weights: on the riders waiting at the stops (``N_k(m)``), on the lag
+      behind the desired position (``pd - P``) and on the speed term.
+    * ``capacity`` (``B``), ``board_rate`` and ``alight_rate`` (the doors' ``l``, riders a second),
+      ``period`` (the arrival batches' period, s): the doors and the demand.
+    """
 
     def __init__(self, scenario: Scenario, timetable: Timetable | None = None) -> None:
         self.scenario = scenario
@@ -356,6 +375,7 @@ def advance(
                                                     model.factor_mps)
             bus.stop = (bus.stop + 1) % model.n_stops
             bus.board_credit = bus.alight_credit = 0.0
+            bus.board_elapsed_s = 0
             bus.to_alight = 0  # riders a forced departure did not let off ride on (with od: retargeted above)
         if bus.mode == MOVE:
             bus.level = level
@@ -467,20 +487,20 @@ def _board_per_rider(model: PlantModel, bus: BusState, queue: int, can_board: bo
     """One second of the boarding door with boarding times per rider: (riders on, 0 or 1; door seconds).
 
     The rule is :func:`safestop.model.rules.board_time_step` and ``board_time_end``. The door's
-    elapsed seconds live in ``bus.board_credit`` between seconds; the returned door seconds are the
+    elapsed seconds live in ``bus.board_elapsed_s`` between seconds; the returned door seconds are the
     elapsed time after this second, so with a rider on they are its boarding time. The rider's draw
     is the bus's ``boardings``-th boarding's (counted from 0 over the run, as the boarding starts).
     """
     assert model.board_time is not None
-    worked = rules.board_time_step(queue, model.capacity - bus.onboard, int(bus.board_credit), can_board)
+    worked = rules.board_time_step(queue, model.capacity - bus.onboard, bus.board_elapsed_s, can_board)
     if not worked:
-        bus.board_credit = 0.0
+        bus.board_elapsed_s = 0
         return 0, 0
     if worked == 1:  # the door was free: this second starts the bus's next boarding
         bus.boardings += 1
     done = exo.boarding_done(bus.index, bus.boardings - 1, worked, model.board_time)
     n, elapsed = rules.board_time_end(worked, done)
-    bus.board_credit = float(elapsed)
+    bus.board_elapsed_s = elapsed
     return n, worked
 
 
