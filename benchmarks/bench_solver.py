@@ -10,7 +10,7 @@ printed (ms of process time, so other processes on the machine count less).
 
 ``--against FILE`` loads another version's ``control/dp.py`` (for example the old main's, from a
 worktree of it) beside this one and times the two on the same states in alternation (old, new,
-old, new, ... within one process, so a change of the machine's load falls on both), printing both
+new, old, ... within one process, so a change of the machine's load falls on both), printing both
 medians and new / old; it also checks that the two give the same plans (first level and expected
 cost) on every state.
 
@@ -110,8 +110,9 @@ def main() -> None:
             if args.against and plans(versions["old"], model, states, h) != plans(dp, model, states, h):
                 raise SystemExit(f"{name} LA {h}: the two versions' plans differ")
             totals: dict[str, list[float]] = {v: [] for v in versions}
-            for _ in range(args.repeats):
-                for v, module in versions.items():
+            for r in range(args.repeats):
+                order = list(versions.items())
+                for v, module in order if r % 2 == 0 else order[::-1]:  # old, new, new, old, ...
                     totals[v].append(total_s(module, model, states, h))
             med = {v: statistics.median(t) * 1e3 for v, t in totals.items()}
             row = [f"{med[v]:9.1f}" for v in versions]
