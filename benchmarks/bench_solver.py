@@ -11,8 +11,8 @@ printed (ms of process time, so other processes on the machine count less).
 ``--against FILE`` loads another version's ``control/dp.py`` (for example the old main's, from a
 worktree of it) beside this one and times the two on the same states in alternation (old, new,
 new, old, ... within one process, so a change of the machine's load falls on both), printing both
-medians and new / old; it also checks that the two give the same plans (first level and expected
-cost) on every state.
+medians and the median of the repeats' new / old (each repeat's two runs are adjacent in time).
+It first checks that the two give the same plans (first level and expected cost) on every state.
 
 Run: ``python benchmarks/bench_solver.py [--repeats 5] [--horizons 5,9,15] [--against OLD/dp.py]``.
 """
@@ -25,6 +25,7 @@ import os
 import statistics
 import sys
 import time
+from pathlib import Path
 from types import ModuleType
 
 import numpy as np
@@ -76,6 +77,20 @@ def load_dp(path: str) -> ModuleType:
     return module
 
 
+def as_read_by(module: ModuleType, model: PlantModel, states: list[PlantState]) -> list[PlantState]:
+    """``states`` as ``module`` reads them: a version from before ``BusState.board_elapsed_s`` read the
+    door's elapsed seconds (boarding times per rider) from ``board_credit``."""
+    if model.board_time is None or "board_elapsed_s" in Path(module.__file__ or "").read_text():
+        return states
+    out = []
+    for st in states:
+        old = st.copy()
+        for bus in old.buses:
+            bus.board_credit = float(bus.board_elapsed_s)
+        out.append(old)
+    return out
+
+
 def total_s(module: ModuleType, model: PlantModel, states: list[PlantState], h: int) -> float:
     start = time.process_time()
     for st in states:
@@ -106,18 +121,20 @@ def main() -> None:
     print(f"{'scenario':>12} {'states':>7} {'LA':>3} " + " ".join(f"{c:>9}" for c in cols))
     for name, sc in scenarios().items():
         model, states = sample_states(sc)
+        read = {v: as_read_by(module, model, states) for v, module in versions.items()}
         for h in horizons:
-            if args.against and plans(versions["old"], model, states, h) != plans(dp, model, states, h):
+            if args.against and plans(versions["old"], model, read["old"], h) != plans(dp, model, states, h):
                 raise SystemExit(f"{name} LA {h}: the two versions' plans differ")
             totals: dict[str, list[float]] = {v: [] for v in versions}
             for r in range(args.repeats):
                 order = list(versions.items())
                 for v, module in order if r % 2 == 0 else order[::-1]:  # old, new, new, old, ...
-                    totals[v].append(total_s(module, model, states, h))
+                    totals[v].append(total_s(module, model, read[v], h))
             med = {v: statistics.median(t) * 1e3 for v, t in totals.items()}
             row = [f"{med[v]:9.1f}" for v in versions]
-            if args.against:
-                row.append(f"{med['new'] / med['old']:9.3f}")
+            if args.against:  # the median of the repeats' ratios: each pair ran side by side in time
+                ratios = [n / o for n, o in zip(totals["new"], totals["old"], strict=True)]
+                row.append(f"{statistics.median(ratios):9.3f}")
             print(f"{name:>12} {len(states):>7} {h:>3} " + " ".join(row), flush=True)
     print(f"load average at end: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 

@@ -545,7 +545,6 @@ class _Solver:
             return 0.0
         return self.model.a2 * self.problem.terminal_window_s * (self.pd[-1] - position)
 
-
     def q_root(self, level: int) -> float:
         bus = self.bus
         queues = tuple(float(self.queues0[m]) for m in self.rel)
