@@ -20,13 +20,14 @@ from safestop.cli.main import main
 from safestop.model.builtin import builtin_scenario
 from safestop.model.scenario import Scenario
 from safestop.serve.app import FeedSource, ServeOptions, _poll_once, create_app, running_server
-from safestop.serve.engine import AdvisoryService, Route
+from safestop.serve.engine import EDGE_REASONS, AdvisoryService, Route
 from safestop.serve.feed import FeedDecodeError, VehicleReport, decode_feed, encode_feed
 from safestop.serve.geometry import BELLAIRE_CENTRE, RouteShape
 from safestop.serve.replay import REPLAY_EPOCH_S
 
 EPOCH = REPLAY_EPOCH_S
 PB = {"Content-Type": "application/x-protobuf"}
+BASE = "http://127.0.0.1"  # a served name: any other Host is refused
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +64,7 @@ def test_decode_round_trip_protobuf_and_json() -> None:
     rep = VehicleReport("bus-1", "trip-1", "r", 1000.0, 29.7, -95.4, 12.5, 5.0, 3, None, "STOPPED_AT")
     for as_json, ctype in ((False, "application/x-protobuf"), (True, "application/json")):
         ts, reports, skipped = decode_feed(encode_feed([rep], 1000, as_json=as_json), ctype)
-        assert ts == 1000.0 and skipped == 0
+        assert ts == 1000.0 and not skipped
         (got,) = reports
         assert (got.vehicle_id, got.trip_id, got.status, got.stop_sequence, got.odometer_m) == (
             "bus-1", "trip-1", "STOPPED_AT", 3, 12.5)
@@ -78,7 +79,7 @@ def test_fuzz_the_decoder_never_raises_anything_but_a_decode_error(body: bytes) 
             ts, reports, skipped = decode_feed(body, ctype)
         except FeedDecodeError:
             continue
-        assert skipped >= 0 and all(r.vehicle_id for r in reports)
+        assert all(n > 0 for n in skipped.values()) and all(r.vehicle_id for r in reports)
 
 
 @settings(max_examples=200, deadline=None)
@@ -107,7 +108,7 @@ def test_shape_projection_round_trips_and_measures_the_offset() -> None:
 
 def test_advice_for_a_reported_bus_comes_from_the_controller(route: Route) -> None:
     service = _service(route)
-    with TestClient(create_app(service)) as client:
+    with TestClient(create_app(service), base_url=BASE) as client:
         resp = _post(client, [_report(service, 0, 60, 200.0)], 60)
         assert resp.status_code == 200 and resp.json()["accepted"] == 1
         adv = client.get("/v1/advice/v0").json()
@@ -135,7 +136,7 @@ def test_advice_for_a_reported_bus_comes_from_the_controller(route: Route) -> No
 
 def test_every_bad_report_is_skipped_with_a_counted_reason_and_the_last_advice_kept(route: Route) -> None:
     service = _service(route, stale_s=30.0)
-    with TestClient(create_app(service, ServeOptions(max_body_bytes=5000))) as client:
+    with TestClient(create_app(service, ServeOptions(max_body_bytes=5000)), base_url=BASE) as client:
         assert _post(client, [_report(service, 0, 100, 300.0)], 100).json()["accepted"] == 1
         good = client.get("/v1/advice/v0").json()
         cases = {
@@ -150,7 +151,8 @@ def test_every_bad_report_is_skipped_with_a_counted_reason_and_the_last_advice_k
         }
         for reason, reports in cases.items():
             resp = _post(client, reports, 101)
-            assert resp.status_code == 200 and resp.json()["rejected"] == {reason: 1}, reason
+            status = 422 if reason in EDGE_REASONS else 200  # nothing accepted, refused for its own values
+            assert resp.status_code == status and resp.json()["rejected"] == {reason: 1}, reason
             kept = client.get("/v1/advice/v0").json()["state"]  # the advice still comes from the last good report
             assert (kept["report_t_s"], kept["report_timestamp"]) == (100, good["state"]["report_timestamp"]), reason
         assert client.post("/v1/vehicle-positions", content=b"\x0a\xff\xff\xff", headers=PB).status_code == 400
@@ -171,7 +173,7 @@ def test_every_bad_report_is_skipped_with_a_counted_reason_and_the_last_advice_k
 
 def test_writes_need_the_token_when_one_is_set(route: Route) -> None:
     service = _service(route)
-    with TestClient(create_app(service, ServeOptions(token="s3cret"))) as client:
+    with TestClient(create_app(service, ServeOptions(token="s3cret")), base_url=BASE) as client:
         feed = encode_feed([_report(service, 0, 100, 300.0)], EPOCH + 100)
         assert client.post("/v1/vehicle-positions", content=feed, headers=PB).status_code == 401
         assert client.post("/v1/vehicle-positions", content=feed,
@@ -216,7 +218,7 @@ def test_the_estimate_of_riders_on_board_lets_off_what_the_scenario_expects_at_a
 
 def test_stop_counts_and_onboard_counts_set_the_estimate(route: Route) -> None:
     service = _service(route)
-    with TestClient(create_app(service)) as client:
+    with TestClient(create_app(service), base_url=BASE) as client:
         counts = {"timestamp": EPOCH + 100, "stops": [{"stop": 2, "waiting": 7}],
                   "vehicles": [{"vehicle_id": "v0", "onboard": 12}]}
         assert client.post("/v1/stop-counts", json=counts).status_code == 200
@@ -230,7 +232,7 @@ def test_stop_counts_and_onboard_counts_set_the_estimate(route: Route) -> None:
 
 def test_event_stream_sends_snapshots(route: Route) -> None:
     service = _service(route)
-    with TestClient(create_app(service)) as client:
+    with TestClient(create_app(service), base_url=BASE) as client:
         _post(client, [_report(service, 0, 100, 300.0)], 100)
         with client.stream("GET", "/v1/advice/stream?max_events=1") as resp:
             assert resp.headers["content-type"].startswith("text/event-stream")
@@ -283,7 +285,7 @@ def test_nothing_is_written_outside_the_data_folder(route: Route, tmp_path: Path
     monkeypatch.chdir(tmp_path)
     service = _service(route)
     data = tmp_path / "data"
-    with TestClient(create_app(service, ServeOptions(data_dir=data, record=True))) as client:
+    with TestClient(create_app(service, ServeOptions(data_dir=data, record=True)), base_url=BASE) as client:
         _post(client, [_report(service, 0, 100, 300.0)], 100)
         client.post("/v1/vehicle-positions", content=b"\xff", headers=PB)
     written = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*") if p.is_file())
@@ -294,7 +296,7 @@ def test_nothing_is_written_outside_the_data_folder(route: Route, tmp_path: Path
 def test_a_recorded_feed_replays_into_advice(route: Route) -> None:
     recorded = Path(__file__).parent / "data" / "serve" / "bellaire-4bus-noisy.ndjson"
     service = _service(route)
-    with TestClient(create_app(service)) as client:
+    with TestClient(create_app(service), base_url=BASE) as client:
         lines = recorded.read_text().splitlines()
         for line in lines:
             resp = client.post("/v1/vehicle-positions", content=line, headers={"Content-Type": "application/json"})
@@ -350,7 +352,7 @@ def test_shapes_load_from_geojson_and_csv_scaled_to_the_loop(tmp_path: Path) -> 
         assert shape.project(lat, lon)[0] == pytest.approx(1000.0, abs=0.5)
     bad = tmp_path / "bad.csv"
     bad.write_text("lat,lon\nx,y\n")
-    with pytest.raises(ConfigError, match="--shape"):
+    with pytest.raises(ConfigError, match="`shape`"):
         load_shape(str(bad), 4000.0)
     with pytest.raises(ConfigError, match="no such file"):
         load_shape(str(tmp_path / "missing.csv"), 4000.0)

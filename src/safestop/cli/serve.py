@@ -6,20 +6,40 @@ extra) load when a command runs, so the rest of the command line starts as fast 
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import ipaddress
 import json
 import math
+import socket
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from safestop.errors import ConfigError
+from safestop.errors import ConfigError, FieldError
 from safestop.model.rules import MAX_HORIZON_S
 
 __all__ = ["replay_command", "serve_command"]
+
+
+SERVE_FLAGS = {
+    "shape": "--shape", "policy": "--policy", "horizon_s": "--horizon", "scenario": "--scenario",
+    "gps_noise_m": "--gps-noise-m", "interval_s": "--interval-s", "drop": "--drop", "clock": "--clock",
+    "feed": "--feed", "vehicle_positions": "--vehicle-positions", "data": "--data", "epoch": "--epoch",
+}
+"""The field a library error of the service names, and the flag that sets it."""
+
+
+@contextlib.contextmanager
+def _flags() -> Iterator[None]:
+    """A library error naming a field, worded with the flag that sets it."""
+    try:
+        yield
+    except FieldError as exc:
+        raise ConfigError(exc.worded(SERVE_FLAGS)) from None
 
 
 def _echo(text: str) -> None:
@@ -42,6 +62,44 @@ def _epoch(text: str | None) -> float:
     return when.timestamp()
 
 
+def check_serve_flags(host: str, token: str | None, data: Path | None, vehicle_positions: str | None,
+                      record: bool) -> None:
+    """Refuse, before anything loads, what would serve unsafely or poll or write nowhere."""
+    if token is not None and (not token.strip() or token != token.strip()):
+        raise ConfigError("--token (or SAFESTOP_TOKEN) must not be blank nor start or end with a space")
+    if not _is_loopback(host) and not token:
+        raise ConfigError(f"--token (or SAFESTOP_TOKEN) is required to bind {host}: only a loopback address "
+                          "(127.0.0.0/8, ::1, localhost) may be served without one")
+    if record and data is None:
+        raise ConfigError("--record needs --data, the folder to record into")
+    if data is not None and data.exists() and not data.is_dir():
+        raise ConfigError(f"--data must be a folder, and {data} is a file")
+    if vehicle_positions is not None:
+        if "://" in vehicle_positions:
+            if not vehicle_positions.startswith(("http://", "https://")):
+                raise ConfigError(f"--vehicle-positions must be an http(s) URL or a file, got {vehicle_positions!r}")
+        elif not Path(vehicle_positions).is_file():
+            raise ConfigError(f"--vehicle-positions: no such file {vehicle_positions}")
+
+
+def _bind(host: str, port: int) -> socket.socket:
+    """The listening socket (so that the port bound, with 0 any free one, is known before serving)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    try:
+        infos = socket.getaddrinfo(host, port, family, socket.SOCK_STREAM)
+    except socket.gaierror as exc:
+        raise ConfigError(f"--host {host!r} is not an address to bind ({exc.strerror})") from None
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind(infos[0][4])
+    except OSError as exc:
+        sock.close()
+        raise ConfigError(f"--port {port} on {host}: {exc.strerror}") from None
+    sock.listen(2048)
+    return sock
+
+
 def _is_loopback(host: str) -> bool:
     if host == "localhost":
         return True
@@ -49,6 +107,26 @@ def _is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host).is_loopback
     except ValueError:
         return False
+
+
+def served_names(host: str, port: int) -> tuple[str, ...]:
+    """The ``Host`` header values the service answers: the bound name with its port, and loopback's names.
+
+    Bound to every interface (``0.0.0.0``, ``::``), the machine's own names and addresses are taken
+    too; any other ``Host`` (a rebinding attacker's domain) is refused.
+    """
+    names = {host}
+    if _is_loopback(host):
+        names |= {"127.0.0.1", "localhost", "::1", "[::1]"}
+    if host in ("0.0.0.0", "::", ""):
+        names |= {"127.0.0.1", "localhost", "[::1]", socket.gethostname(), socket.getfqdn()}
+        with contextlib.suppress(OSError):
+            names |= {info[4][0] for info in socket.getaddrinfo(socket.gethostname(), None)}
+    out = set()
+    for n in names:
+        shown = f"[{n}]" if ":" in n and not n.startswith("[") else n
+        out |= {shown, f"{shown}:{port}"}
+    return tuple(sorted(out))
 
 
 _HORIZON_HELP = f"look-ahead horizon: seconds (1-{MAX_HORIZON_S}) or 'trip'"
@@ -76,10 +154,11 @@ def build_routes(scenarios: list[str], shapes: list[str], policy: str, horizon: 
     if len(shapes) > len(scenarios):
         raise ConfigError(f"--shape: {len(shapes)} shapes for {len(scenarios)} scenarios")
     routes = []
-    for i, name in enumerate(scenarios):
-        sc = load_scenario(name)
-        shape = load_shape(shapes[i], sc.route.loop_length_m) if i < len(shapes) else None
-        routes.append(Route.build(sc, shape, policy, horizon))
+    with _flags():
+        for i, name in enumerate(scenarios):
+            sc = load_scenario(name)
+            shape = load_shape(shapes[i], sc.route.loop_length_m) if i < len(shapes) else None
+            routes.append(Route.build(sc, shape, policy, horizon))
     if len({r.name for r in routes}) != len(routes):
         raise ConfigError("--scenario: two routes have the same name; give each scenario its own `name`")
     return routes
@@ -95,7 +174,8 @@ def serve_command(
     poll_s: Annotated[float, typer.Option(min=0.1, help="seconds between polls of --vehicle-positions")] = 5.0,
     policy: Annotated[str, typer.Option(help="lookahead or lookahead-headway")] = "lookahead",
     horizon: Annotated[str | None, typer.Option(help=_HORIZON_HELP)] = None,
-    host: Annotated[str, typer.Option(help="address to bind; anything but loopback needs --token")] = "127.0.0.1",
+    host: Annotated[str, typer.Option(help="address to bind; anything but a loopback address needs --token")
+                    ] = "127.0.0.1",
     port: Annotated[int, typer.Option(min=0, max=65535, help="port (0: any free port)")] = 8080,
     token: Annotated[str | None, typer.Option(envvar="SAFESTOP_TOKEN", help="token every write must carry "
                                               "(Authorization: Bearer ...); or SAFESTOP_TOKEN")] = None,
@@ -115,18 +195,20 @@ def serve_command(
     from safestop.serve.app import FeedSource, ServeOptions, create_app
     from safestop.serve.engine import AdvisoryService
 
-    if not _is_loopback(host) and not token:
-        raise ConfigError(f"--token (or SAFESTOP_TOKEN) is required to bind {host}: only 127.0.0.1 may be "
-                          "served without one")
-    if record and data is None:
-        raise ConfigError("--record needs --data, the folder to record into")
-    routes = build_routes(scenario, shape, policy, _horizon(horizon))
-    service = AdvisoryService(routes, epoch_s=_epoch(epoch), stale_s=stale_s, feed_clock=feed_clock)
+    check_serve_flags(host, token, data, vehicle_positions, record)
+    hz = _horizon(horizon)
+    when = _epoch(epoch)
+    routes = build_routes(scenario, shape, policy, hz)
+    sock = _bind(host, port)
+    bound = sock.getsockname()[1]
+    service = AdvisoryService(routes, epoch_s=when, stale_s=stale_s, feed_clock=feed_clock)
     feed = FeedSource(vehicle_positions, poll_s) if vehicle_positions else None
     app = create_app(service, ServeOptions(token=token, max_body_bytes=max_body_bytes, feed=feed, data_dir=data,
-                                           record=record))
-    _echo(f"serving {', '.join(r.name for r in routes)} on http://{host}:{port} (API: /docs, page: /)")
-    uvicorn.run(app, host=host, port=port, log_level="warning", access_log=False)
+                                           record=record, hosts=served_names(host, bound)))
+    shown = f"[{host}]" if ":" in host else host
+    _echo(f"serving {', '.join(r.name for r in routes)} on http://{shown}:{bound} (API: /docs, page: /)")
+    config = uvicorn.Config(app, log_level="warning", access_log=False)
+    uvicorn.Server(config).run(sockets=[sock])
 
 
 def replay_command(
@@ -147,7 +229,8 @@ def replay_command(
     from safestop.serve.replay import FeedNoise, parse_interval
     from safestop.serve.replay_run import run_replay
 
-    noise = FeedNoise(gps_noise_m, parse_interval(interval_s), drop, counts)
-    noise.check()
-    summary = run_replay(scenario, seed, duration, policy, _horizon(horizon), noise, out, record)
+    with _flags():
+        noise = FeedNoise(gps_noise_m, parse_interval(interval_s), drop, counts)
+        noise.check()
+        summary = run_replay(scenario, seed, duration, policy, _horizon(horizon), noise, out, record)
     _echo(json.dumps(summary["headline"]))

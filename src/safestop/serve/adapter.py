@@ -10,7 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 from safestop.control.dp import Plan
-from safestop.errors import ConfigError
+from safestop.errors import FieldError
 from safestop.model.plant import DWELL, GARAGE, MOVE, BusState, PlantModel, PlantState
 from safestop.model.scenario import Scenario
 from safestop.policies import make_policy
@@ -27,7 +27,7 @@ def make_controller(scenario: Scenario, policy: str,
     params: dict[str, Any] = {} if horizon_s is None else {"horizon_s": horizon_s}
     pol = make_policy(policy, **params)
     if not isinstance(pol, LookaheadPolicy):
-        raise ConfigError(f"--policy must be lookahead or lookahead-headway (the service runs the look-ahead "
+        raise FieldError("policy", f"must be lookahead or lookahead-headway (the service runs the look-ahead "
                           f"controller), got {policy!r}")
     sc = pol.adapt_scenario(scenario)
     model = PlantModel(sc)

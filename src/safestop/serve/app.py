@@ -20,6 +20,7 @@ from collections.abc import AsyncIterator, Iterator
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import httpx
 import uvicorn
@@ -38,7 +39,7 @@ __all__ = ["FeedSource", "ServeOptions", "create_app", "running_server"]
 
 @dataclass(frozen=True)
 class FeedSource:
-    """``--vehicle-positions``: a URL or a file, polled every ``poll_s`` seconds."""
+    """The polled feed: a URL or a file, polled every ``poll_s`` seconds."""
 
     location: str
     poll_s: float = 5.0
@@ -60,6 +61,82 @@ class ServeOptions:
     data_dir: Path | None = None
     record: bool = False
     tick_s: float = 1.0
+    body_timeout_s: float = 10.0
+    hosts: tuple[str, ...] | None = None  # Host values served (None: the loopback names, any port)
+
+
+LOOPBACK_NAMES = frozenset({"127.0.0.1", "localhost", "[::1]"})
+
+CSP = ("default-src 'none'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data:; "
+       "connect-src 'self'; font-src 'self'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'")
+"""No inline script, nothing from elsewhere: markup a feed smuggles into a page cannot run."""
+
+WRITE_TYPES = ("application/x-protobuf", "application/octet-stream", "application/protobuf", "application/json",
+               "application/vnd.google.protobuf")
+"""Content types a write may carry; the ones a cross-site form or ``fetch`` may send unasked (text/plain,
+form encodings) are refused."""
+
+
+class Guard:
+    """ASGI middleware: ``Host`` must be a served name (DNS rebinding), writes must be same-site.
+
+    Every response gets the Content-Security-Policy and ``nosniff``. A write (``POST``) from a
+    browser on another site is refused (``Origin`` not this service, or ``Sec-Fetch-Site``
+    cross-site), and so is a write whose type a browser sends without asking first (text/plain,
+    form encodings): these are the requests another web page the operator opens can forge, with
+    or without a token.
+    """
+
+    def __init__(self, app: Any, service: AdvisoryService, hosts: tuple[str, ...] | None) -> None:
+        self.app, self.service = app, service
+        self.hosts = frozenset(h.lower() for h in hosts) if hosts is not None else None
+
+    def _host_ok(self, host: str) -> bool:
+        host = host.lower()
+        if self.hosts is not None:
+            return host in self.hosts
+        name = host.rsplit(":", 1)[0] if not host.endswith("]") else host
+        return name in LOOPBACK_NAMES
+
+    async def __call__(self, scope: dict[str, Any], receive: Any, send: Any) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        headers = {k.decode("latin-1").lower(): v.decode("latin-1") for k, v in scope.get("headers", [])}
+        host = headers.get("host", "")
+        refusal = None
+        if not self._host_ok(host):
+            refusal = (421, "bad_host", f"this service does not serve the host {host[:100]!r}")
+        elif scope["method"] not in ("GET", "HEAD", "OPTIONS"):
+            origin = headers.get("origin")
+            site = headers.get("sec-fetch-site")
+            ctype = headers.get("content-type", "").split(";")[0].strip().lower()
+            if origin is not None and (origin == "null" or not self._host_ok(origin.split("://", 1)[-1])):
+                refusal = (403, "cross_site", "a write from another site is refused")
+            elif site is not None and site not in ("same-origin", "none"):
+                refusal = (403, "cross_site", "a write from another site is refused")
+            elif ctype and ctype not in WRITE_TYPES:
+                refusal = (415, "bad_content_type", "a write must be application/x-protobuf or application/json")
+        if refusal is not None:
+            status, reason, text = refusal
+            self.service.reject(reason)
+            body = json.dumps({"detail": text}).encode()
+            await send({"type": "http.response.start", "status": status, "headers": [
+                (b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+                *_SECURITY_HEADERS]})
+            await send({"type": "http.response.body", "body": body})
+            return
+
+        async def send_secured(message: dict[str, Any]) -> None:
+            if message["type"] == "http.response.start":
+                message["headers"] = [*message.get("headers", []), *_SECURITY_HEADERS]
+            await send(message)
+
+        await self.app(scope, receive, send_secured)
+
+
+_SECURITY_HEADERS = [(b"content-security-policy", CSP.encode()), (b"x-content-type-options", b"nosniff"),
+                     (b"referrer-policy", b"no-referrer")]
 
 
 def create_app(service: AdvisoryService, options: ServeOptions | None = None) -> FastAPI:
@@ -116,17 +193,26 @@ def create_app(service: AdvisoryService, options: ServeOptions | None = None) ->
             service.reject("too_large")
             raise HTTPException(413, f"body over the limit of {opts.max_body_bytes} bytes")
         chunks, size = [], 0
-        async for chunk in request.stream():
-            size += len(chunk)
-            if size > opts.max_body_bytes:
-                service.reject("too_large")
-                raise HTTPException(413, f"body over the limit of {opts.max_body_bytes} bytes")
-            chunks.append(chunk)
+        try:
+            async with asyncio.timeout(opts.body_timeout_s):  # a body trickled in is not waited for
+                async for chunk in request.stream():
+                    size += len(chunk)
+                    if size > opts.max_body_bytes:
+                        service.reject("too_large")
+                        raise HTTPException(413, f"body over the limit of {opts.max_body_bytes} bytes")
+                    chunks.append(chunk)
+        except TimeoutError:
+            service.reject("slow_body")
+            raise HTTPException(408, f"body not received within {opts.body_timeout_s:g} s") from None
         return b"".join(chunks)
 
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     async def page() -> HTMLResponse:
-        return HTMLResponse(resources.files("safestop.serve").joinpath("page.html").read_text(encoding="utf-8"))
+        return HTMLResponse(_asset("page.html"))
+
+    @app.get("/page.js", include_in_schema=False)
+    async def page_js() -> Response:
+        return Response(_asset("page.js"), media_type="text/javascript")
 
     @app.post("/v1/vehicle-positions", summary="GTFS-realtime FeedMessage with VehiclePositions (protobuf or JSON)")
     async def post_positions(request: Request) -> JSONResponse:
@@ -137,10 +223,10 @@ def create_app(service: AdvisoryService, options: ServeOptions | None = None) ->
         try:
             result = service.ingest_body(body, ctype, opts.max_body_bytes, arrived)
         except FeedDecodeError as exc:
-            raise HTTPException(400, str(exc)) from None
+            raise HTTPException(exc.status, str(exc)) from None
         if opts.record and opts.data_dir is not None and result.accepted:
             _record(opts.data_dir, body, ctype)
-        return JSONResponse(result.to_json())
+        return JSONResponse(result.to_json(), status_code=result.status)
 
     @app.post("/v1/stop-counts", summary="Passenger counts at stops and on board (automatic passenger counters)")
     async def post_counts(request: Request) -> JSONResponse:
@@ -152,9 +238,16 @@ def create_app(service: AdvisoryService, options: ServeOptions | None = None) ->
             service.reject("bad_count")
             raise HTTPException(400, "stop counts must be a JSON object") from None
         result = service.post_counts(payload if isinstance(payload, dict) else {"stops": None})
-        if result.rejected:
-            raise HTTPException(400, "stop counts need stops[].stop (an index), stops[].waiting >= 0, "
-                                     "vehicles[].vehicle_id and vehicles[].onboard >= 0, and a known route")
+        if "bad_count" in result.rejected:
+            raise HTTPException(400, "stop counts need stops[].stop (an index), stops[].waiting and "
+                                     "vehicles[].onboard whole numbers from 0 to 100000, vehicles[].vehicle_id, "
+                                     "and a known route")
+        if result.rejected and not result.accepted:
+            reason = next(iter(result.rejected))
+            raise HTTPException(422, f"stop counts refused: {reason} (the timestamp must be unix seconds, "
+                                     f"at most {service.max_age_s:g} s old and not ahead of the service's clock)"
+                                if reason != "too_many_ids" else "stop counts refused: too many vehicles not "
+                                                                 "tracked yet (too_many_ids)")
         return JSONResponse(result.to_json())
 
     @app.get("/v1/advice", summary="Every bus's advice, the stops' expected queues and the routes")
@@ -196,6 +289,7 @@ def create_app(service: AdvisoryService, options: ServeOptions | None = None) ->
             service.m_feed_age.set(max(0.0, service.now() - service.newest_report_s))
         return Response(generate_latest(service.registry), media_type=CONTENT_TYPE_LATEST)
 
+    app.add_middleware(Guard, service=service, hosts=opts.hosts)
     return app
 
 
@@ -218,7 +312,11 @@ async def _poll_loop(service: AdvisoryService, opts: ServeOptions) -> None:
     assert src is not None
     async with httpx.AsyncClient(timeout=src.timeout_s) as client:
         while True:
-            await _poll_once(service, opts, client)
+            try:
+                await _poll_once(service, opts, client)
+            except Exception:  # noqa: BLE001 - whatever one feed holds, the next poll reads the next one
+                service.fetch_errors["poll_error"] += 1
+                service.m_fetch.labels("poll_error").inc()
             await asyncio.sleep(src.poll_s)
 
 
@@ -238,7 +336,7 @@ async def _poll_once(service: AdvisoryService, opts: ServeOptions, client: httpx
             path = Path(src.location)
             if path.stat().st_size > opts.max_body_bytes:
                 service.reject("too_large")
-                return
+                return  # counted as too_large by the service
             ctype = "application/json" if path.suffix == ".json" else "application/x-protobuf"
             service.ingest_body(path.read_bytes(), ctype, opts.max_body_bytes)
     except httpx.TimeoutException:
@@ -250,6 +348,10 @@ async def _poll_once(service: AdvisoryService, opts: ServeOptions, client: httpx
     if reason is not None:
         service.fetch_errors[reason] += 1
         service.m_fetch.labels(reason).inc()
+
+
+def _asset(name: str) -> str:
+    return resources.files("safestop.serve").joinpath(name).read_text(encoding="utf-8")
 
 
 def _write_atomic(path: Path, data: bytes) -> None:

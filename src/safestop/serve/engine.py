@@ -11,9 +11,10 @@ stale once the bus's last report is older than ``stale_s``.
 
 from __future__ import annotations
 
+import logging
 import math
 import time
-from collections import Counter
+from collections import Counter, OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -35,7 +36,13 @@ from safestop.serve.adapter import (
     record_history,
 )
 from safestop.serve.estimate import Rejected, RouteEstimator, Track
-from safestop.serve.feed import VehicleReport, decode_feed
+from safestop.serve.feed import (
+    DEFAULT_MAX_VEHICLES,
+    FeedDecodeError,
+    VehicleReport,
+    check_timestamp,
+    decode_feed,
+)
 from safestop.serve.geometry import RouteShape
 from safestop.sim.realtime_gc import DecisionGC
 
@@ -43,8 +50,41 @@ __all__ = ["REJECT_REASONS", "AdvisoryService", "IngestResult", "Route", "trip_i
 
 REJECT_REASONS = ("malformed", "too_large", "unauthorized", "no_vehicle_id", "unknown_vehicle", "unknown_trip",
                   "future_timestamp", "out_of_order", "duplicate", "too_old", "off_route", "no_position",
-                  "bad_count")
+                  "bad_count", "bad_timestamp", "timestamp_not_seconds", "bad_position", "bad_speed",
+                  "bad_odometer", "bad_id", "too_many_vehicles", "duplicate_in_message", "too_many_ids",
+                  "slow_body", "bad_host", "cross_site", "bad_content_type", "shed")
 """Every reason a report (or a whole body) is skipped; each is a label of the rejected-reports counter."""
+
+EDGE_REASONS = frozenset({"bad_timestamp", "timestamp_not_seconds", "future_timestamp", "too_old", "bad_position",
+                          "bad_speed", "bad_odometer", "bad_id", "no_vehicle_id"})
+"""Reasons that are the report's own fault, whatever the service knows: a body of nothing else is a 422."""
+
+MAX_PENDING_IDS = 10_000
+"""Most on-board counts kept for vehicles not (yet) reported; more are refused as ``too_many_ids``."""
+
+MAX_COUNT = 100_000
+"""The largest passenger count taken (waiting at a stop, or on board)."""
+
+MAX_UNKNOWN_SHOWN = 50
+"""How many unknown vehicle and trip ids the service keeps to show (the most recent)."""
+
+UNKNOWN_LOG_EVERY_S = 60.0
+"""Unknown ids are logged at most once a minute (with how many were seen since)."""
+
+log = logging.getLogger("safestop.serve")
+
+
+def _whole(x: object) -> int:
+    """A count or an index: an int, or a float holding a whole number (JSON's 3.0); nothing else."""
+    if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x) or x != int(x):
+        raise ValueError("not a whole number")
+    return int(x)
+
+
+def _id(x: object) -> str:
+    if not isinstance(x, str | int) or isinstance(x, bool) or not str(x) or len(str(x)) > 200:
+        raise ValueError("not an id")
+    return str(x)
 
 
 def trip_ids_of(scenario: Scenario) -> list[str]:
@@ -91,6 +131,13 @@ class IngestResult:
         """The response body of a POST."""
         return {"accepted": self.accepted, "rejected": dict(self.rejected), "advice": self.advice}
 
+    @property
+    def status(self) -> int:
+        """422 if nothing was accepted and a report was refused for its own values (see EDGE_REASONS), else 200."""
+        if self.accepted == 0 and any(r in EDGE_REASONS for r in self.rejected):
+            return 422
+        return 200
+
 
 class AdvisoryService:
     """Routes, their estimates and advice, the counters; ``clock`` gives the service's time (unix s).
@@ -103,11 +150,18 @@ class AdvisoryService:
 
     def __init__(self, routes: list[Route], *, epoch_s: float, stale_s: float = 45.0, max_future_s: float = 5.0,
                  max_age_s: float = 600.0, feed_clock: bool = False, refresh_s: int | None = None,
-                 wall_clock: Callable[[], float] = time.time) -> None:
+                 wall_clock: Callable[[], float] = time.time, max_vehicles: int = DEFAULT_MAX_VEHICLES,
+                 max_feed_jump_s: float = 86_400.0) -> None:
         self.routes = routes
         self.epoch_s = epoch_s
         self.stale_s, self.max_future_s, self.max_age_s = stale_s, max_future_s, max_age_s
         self.feed_clock = feed_clock
+        self.max_vehicles = max_vehicles
+        self.max_feed_jump_s = max_feed_jump_s
+        # the most recent unknown vehicle and trip ids, with how often and when last seen
+        self.unknown: dict[str, OrderedDict[str, list[float]]] = {"vehicle": OrderedDict(), "trip": OrderedDict()}
+        self._unknown_logged_s = -math.inf
+        self._unknown_since_log = 0
         # Advice older than this is recomputed from the dead-reckoned state at a tick. A replay asks
         # for advice every second; live, a bus reporting every second is left to its own reports
         # (its advice is at most a second old when the tick comes, mid-way between its reports).
@@ -139,7 +193,7 @@ class AdvisoryService:
                                       registry=reg)
         self.m_rejected = PromCounter("safestop_reports_rejected", "Reports or bodies skipped, by reason",
                                       ["reason"], registry=reg)
-        self.m_fetch = PromCounter("safestop_feed_fetch_errors", "Polls of --vehicle-positions that failed",
+        self.m_fetch = PromCounter("safestop_feed_fetch_errors", "Polls of the feed that failed",
                                    ["reason"], registry=reg)
         self.m_gc = PromCounter("safestop_gc_collections", "Garbage collections run between ticks", registry=reg)
         for reason in REJECT_REASONS:
@@ -171,14 +225,21 @@ class AdvisoryService:
         """Decode a FeedMessage and fold it in (raises FeedDecodeError, counted as ``malformed``)."""
         arrived = time.perf_counter() if arrived_s is None else arrived_s
         try:
-            header_ts, reports, skipped = decode_feed(body, content_type, max_bytes)
-        except Exception:
-            self.reject("malformed")
+            header_ts, reports, skipped = decode_feed(body, content_type, max_bytes, self.max_vehicles)
+        except FeedDecodeError as exc:
+            self.reject(exc.code)
             raise
+        if header_ts is not None and self.feed_clock:
+            now = self.now()
+            if header_ts > now + self.max_feed_jump_s or header_ts < self.epoch_s - self.max_feed_jump_s:
+                self.reject("future_timestamp" if header_ts > now else "too_old")
+                raise FeedDecodeError(f"header timestamp {header_ts:.0f} is over {self.max_feed_jump_s:.0f} s from "
+                                      f"the feed's clock ({now:.0f})",
+                                      "future_timestamp" if header_ts > now else "too_old", 422)
         result = self.ingest(header_ts, reports, arrived)
-        if skipped:
-            self.reject("no_vehicle_id", skipped)
-            result.rejected["no_vehicle_id"] += skipped
+        for reason, n in skipped.items():
+            self.reject(reason, n)
+            result.rejected[reason] += n
         return result
 
     def ingest(self, header_ts: float | None, reports: list[VehicleReport], arrived: float) -> IngestResult:
@@ -187,20 +248,34 @@ class AdvisoryService:
             self._feed_now = max(self._feed_now or header_ts, header_ts)
         now = self.now()
         result = IngestResult()
-        touched: dict[tuple[int, int], list[int]] = {}
+        latest: dict[str, VehicleReport] = {}  # a vehicle repeated in a message: its newest report only
+        repeated = 0
         for rep in reports:
+            seen = latest.get(rep.vehicle_id)
+            if seen is not None:
+                repeated += 1
+                if (seen.timestamp_s or -math.inf) > (rep.timestamp_s or -math.inf):
+                    continue
+            latest[rep.vehicle_id] = rep
+        if repeated:
+            self.reject("duplicate_in_message", repeated)
+            result.rejected["duplicate_in_message"] += repeated
+        touched: dict[tuple[int, int], dict[int, None]] = {}  # a bus decided once per message
+        for rep in latest.values():
             try:
                 ri, bus, t_s = self._fold(rep, header_ts, now)
             except Rejected as exc:
                 self.reject(exc.reason)
                 result.rejected[exc.reason] += 1
+                if exc.reason in ("unknown_vehicle", "unknown_trip"):
+                    self._note_unknown(rep, exc.reason)
                 continue
             result.accepted += 1
-            touched.setdefault((ri, t_s), []).append(bus)
+            touched.setdefault((ri, t_s), {})[bus] = None
         self.accepted += result.accepted
         self.m_accepted.inc(result.accepted)
         for (ri, t_s), buses in sorted(touched.items()):
-            result.advice.extend(self._advise(self.routes[ri], t_s, buses, now))
+            result.advice.extend(self._advise(self.routes[ri], t_s, list(buses), now))
         if touched:
             self.m_latency.observe(time.perf_counter() - arrived)
             self.version += 1
@@ -231,6 +306,30 @@ class AdvisoryService:
         del track
         return ri, bus, t_s
 
+    def _note_unknown(self, rep: VehicleReport, reason: str) -> None:
+        """Keep the id (the most recent :data:`MAX_UNKNOWN_SHOWN` of each kind) and log, at most once a minute."""
+        kind, key = ("trip", rep.trip_id or "") if reason == "unknown_trip" else ("vehicle", rep.vehicle_id)
+        seen = self.unknown[kind]
+        now = self.now()
+        entry = seen.pop(key, None) or [0, now]
+        entry[0] += 1
+        entry[1] = now
+        seen[key] = entry
+        while len(seen) > MAX_UNKNOWN_SHOWN:
+            seen.popitem(last=False)
+        self._unknown_since_log += 1
+        wall = time.monotonic()
+        if wall - self._unknown_logged_s >= UNKNOWN_LOG_EVERY_S:
+            self._unknown_logged_s = wall
+            log.warning("%d reports of unknown vehicles or trips since the last note; latest: %s %r (vehicle %r)",
+                        self._unknown_since_log, kind, key[:80], rep.vehicle_id[:80])
+            self._unknown_since_log = 0
+
+    def unknown_ids(self) -> dict[str, list[dict[str, Any]]]:
+        """The most recent unknown vehicle and trip ids, newest first, with their counts and last time seen."""
+        return {f"{kind}s": [{"id": k, "reports": int(v[0]), "last_seen": v[1]} for k, v in reversed(seen.items())]
+                for kind, seen in self.unknown.items()}
+
     def _route_of(self, rep: VehicleReport) -> int:
         if rep.trip_id is not None:
             ri = self._trips.get(rep.trip_id)
@@ -246,31 +345,65 @@ class AdvisoryService:
 
         ``{"timestamp": unix s, "route": id, "stops": [{"stop": i, "waiting": n}],
         "vehicles": [{"vehicle_id": v, "onboard": n}]}``; ``route`` may be left out with one route.
+        The timestamp must be unix seconds within the window of the service's clock (as a report's);
+        counts are whole numbers from 0 to :data:`MAX_COUNT`; at most ``max_vehicles`` entries each.
+        On-board counts of vehicles not tracked yet are kept for their first report, up to
+        :data:`MAX_PENDING_IDS` of them (``too_many_ids`` beyond).
         """
         result = IngestResult()
+        now = self.now()
+        reason = "bad_count"
         try:
-            ts = float(payload.get("timestamp", self.now()))
+            raw_ts = payload.get("timestamp", now)
+            if isinstance(raw_ts, bool) or not isinstance(raw_ts, int | float):
+                reason = "bad_timestamp"
+                raise ValueError("timestamp")
+            ts = float(raw_ts)
+            why = check_timestamp(ts)
+            ahead_s = self.max_feed_jump_s if self.feed_clock else self.max_future_s  # a feed's clock may lag
+            if why is None and ts > now + ahead_s:
+                why = "future_timestamp"
+            if why is None and (ts < now - self.max_age_s or ts < self.epoch_s):
+                why = "too_old"
+            if why is not None:
+                reason = why
+                raise ValueError("timestamp")
             route = payload.get("route")
             ri = self._route_names[route] if route is not None else (0 if len(self.routes) == 1 else -1)
             if ri < 0:
                 raise KeyError("route")
             est = self.routes[ri].estimator
             t_s = self.scenario_second(ts)
-            stops = [(int(s["stop"]), int(s["waiting"])) for s in payload.get("stops", [])]
-            vehicles = [(str(v["vehicle_id"]), int(v["onboard"])) for v in payload.get("vehicles", [])]
-            if any(not 0 <= m < est.n_stops or n < 0 for m, n in stops) or any(n < 0 for _, n in vehicles):
+            raw_stops, raw_vehicles = payload.get("stops", []), payload.get("vehicles", [])
+            if not isinstance(raw_stops, list) or not isinstance(raw_vehicles, list):
+                raise TypeError("lists")
+            if len(raw_stops) > 4 * est.n_stops or len(raw_vehicles) > self.max_vehicles:
+                raise ValueError("too many")
+            stops = [(_whole(s["stop"]), _whole(s["waiting"])) for s in raw_stops]
+            vehicles = [(_id(v["vehicle_id"]), _whole(v["onboard"])) for v in raw_vehicles]
+            if any(not 0 <= m < est.n_stops or not 0 <= n <= MAX_COUNT for m, n in stops) or any(
+                    not 0 <= n <= MAX_COUNT for _, n in vehicles):
                 raise ValueError("out of range")
         except (KeyError, ValueError, TypeError, AttributeError):
-            self.reject("bad_count")
-            result.rejected["bad_count"] += 1
+            self.reject(reason)
+            result.rejected[reason] += 1
             return result
         for m, n in stops:
             est.post_count(m, t_s, n)
         for vid, n in vehicles:
             where = self.vehicles.get(vid)
-            est.post_onboard(vid, where[1] if where is not None and where[0] == ri else None, t_s, n)
-        result.accepted = len(stops) + len(vehicles)
+            bus = where[1] if where is not None and where[0] == ri else None
+            if bus is None and vid not in est.pending_onboard and self._pending() >= MAX_PENDING_IDS:
+                self.reject("too_many_ids")
+                result.rejected["too_many_ids"] += 1
+                continue
+            est.post_onboard(vid, bus, t_s, n)
+            result.accepted += 1
+        result.accepted += len(stops)
         return result
+
+    def _pending(self) -> int:
+        return sum(len(r.estimator.pending_onboard) for r in self.routes)
 
     # -- advice -------------------------------------------------------------------------------
     def _state(self, route: Route, t_s: int) -> Any:
@@ -408,7 +541,8 @@ class AdvisoryService:
             routes.append({"route": r.name, "loop_length_m": r.model.loop_m, "buses": r.model.n_buses,
                            "stops": stops})
         return {"now": now, "t_s": t_s, "stale_after_s": self.stale_s, "vehicles": self.all_advice(),
-                "routes": routes, "rejected": dict(self.rejected), "accepted": self.accepted}
+                "routes": routes, "rejected": dict(self.rejected), "accepted": self.accepted,
+                "unknown": self.unknown_ids()}
 
     def health(self) -> dict[str, Any]:
         """Liveness and the feed's state."""
@@ -416,4 +550,5 @@ class AdvisoryService:
         age = None if self.newest_report_s is None else max(0.0, now - self.newest_report_s)
         status = "ok" if age is not None and age <= self.stale_s else ("no reports yet" if age is None else "stale")
         return {"status": status, "feed_age_s": age, "buses_tracked": len(self.vehicles), "accepted": self.accepted,
-                "rejected": dict(self.rejected), "feed_fetch_errors": dict(self.fetch_errors)}
+                "rejected": dict(self.rejected), "feed_fetch_errors": dict(self.fetch_errors),
+                "unknown": self.unknown_ids()}

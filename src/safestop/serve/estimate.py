@@ -190,6 +190,8 @@ class RouteEstimator:
         raw = math.nan
         seq_leg = self.sequence_leg(ordinal, report.stop_sequence) if report.stop_sequence is not None else None
         if report.odometer_m is not None:
+            if not self.zone_start(lo) - loop <= report.odometer_m <= self.zone_start(hi) + loop:
+                raise Rejected("bad_odometer")  # a loop or more off the trip it reports: not clamped onto it
             pos, source = report.odometer_m, "odometer"
         elif report.latitude is not None and report.longitude is not None:
             x, offset = self.shape.project(report.latitude, report.longitude, near_m=pred % loop)
@@ -335,6 +337,8 @@ class RouteEstimator:
             base, since = q.count, q.count_t_s
         else:
             base, since = 0, q.departure_t_s
+        if since > t_s:  # a count taken after the second asked about: it is the best known
+            return base
         expected = self._expected_until(stop, t_s) - (self._expected_until(stop, since) if since >= 0 else 0.0)
         return int(base + math.floor(expected + 0.5))
 

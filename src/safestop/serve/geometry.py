@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from safestop.errors import ConfigError
+from safestop.errors import FieldError
 from safestop.gtfs.geometry import EARTH_RADIUS_M
 
 __all__ = ["BELLAIRE_CENTRE", "RouteShape", "load_shape"]
@@ -48,14 +48,14 @@ class RouteShape:
         """A shape through the points in order, closed back to the first, scaled to ``loop_m``."""
         lat, lon = np.asarray(lat, float), np.asarray(lon, float)
         if len(lat) < 2:
-            raise ConfigError(f"--shape must have at least 2 points, got {len(lat)}")
+            raise FieldError("shape", f"must have at least 2 points, got {len(lat)}")
         if lat[0] != lat[-1] or lon[0] != lon[-1]:
             lat, lon = np.append(lat, lat[0]), np.append(lon, lon[0])
         xy = _xy(lat, lon, float(lat[0]), float(lon[0]))
         seg = np.hypot(*np.diff(xy, axis=0).T)
         total = float(seg.sum())
         if total <= 0:
-            raise ConfigError("--shape has zero length")
+            raise FieldError("shape", "has zero length")
         along = np.concatenate(([0.0], np.cumsum(seg))) * (loop_m / total)
         return cls(lat, lon, along)
 
@@ -121,7 +121,7 @@ def _xy(lat: Floats, lon: Floats, lat0: float, lon0: float) -> Floats:
 
 
 def load_shape(spec: str | None, loop_m: float) -> RouteShape:
-    """The shape named by ``--shape`` (GeoJSON, CSV or ``FEED.zip#SHAPE_ID``), or the synthetic circle."""
+    """The shape named by ``spec`` (GeoJSON, CSV or ``FEED.zip#SHAPE_ID``), or the synthetic circle."""
     if spec is None:
         return RouteShape.circle(loop_m)
     if "#" in spec:
@@ -130,11 +130,11 @@ def load_shape(spec: str | None, loop_m: float) -> RouteShape:
         feed_path, shape_id = spec.split("#", 1)
         pts = load_feed(feed_path).shape_points(shape_id)
         if pts is None:
-            raise ConfigError(f"--shape: feed {feed_path} has no shape {shape_id!r}")
+            raise FieldError("shape", f": feed {feed_path} has no shape {shape_id!r}")
         return RouteShape.from_points(pts[0], pts[1], loop_m)
     path = Path(spec)
     if not path.is_file():
-        raise ConfigError(f"--shape: no such file {spec}")
+        raise FieldError("shape", f": no such file {spec}")
     text = path.read_text(encoding="utf-8")
     if path.suffix.lower() in (".json", ".geojson"):
         try:
@@ -144,14 +144,14 @@ def load_shape(spec: str | None, loop_m: float) -> RouteShape:
                 geom = geom["features"][0]["geometry"]
             coords = np.asarray(geom["coordinates"], float)  # GeoJSON is lon, lat
         except (ValueError, KeyError, IndexError, TypeError) as exc:
-            raise ConfigError(f"--shape: {spec} is not a GeoJSON LineString ({exc})") from None
+            raise FieldError("shape", f": {spec} is not a GeoJSON LineString ({exc})") from None
         return RouteShape.from_points(coords[:, 1], coords[:, 0], loop_m)
     rows = [r for r in csv.reader(text.splitlines()) if r and not r[0].strip().startswith("#")]
     try:
         latlon = np.asarray([[float(r[0]), float(r[1])] for r in rows
                              if r[0].strip() not in ("lat", "shape_pt_lat")], dtype=float)
     except (ValueError, IndexError):
-        raise ConfigError(f"--shape: {spec} must be CSV rows of lat,lon") from None
+        raise FieldError("shape", f": {spec} must be CSV rows of lat,lon") from None
     if latlon.ndim != 2:
-        raise ConfigError(f"--shape: {spec} holds no lat,lon rows")
+        raise FieldError("shape", f": {spec} holds no lat,lon rows")
     return RouteShape.from_points(latlon[:, 0], latlon[:, 1], loop_m)

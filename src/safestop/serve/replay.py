@@ -23,7 +23,7 @@ import httpx
 import numpy as np
 import pandas as pd
 
-from safestop.errors import ConfigError
+from safestop.errors import FieldError
 from safestop.model.plant import DWELL, GARAGE, MOVE, PlantModel, PlantState
 from safestop.model.scenario import Scenario
 from safestop.policies.base import OperatingMode, Policy
@@ -53,24 +53,24 @@ class FeedNoise:
     def check(self) -> None:
         """Refuse values out of range, naming the flag."""
         if not self.gps_noise_m >= 0:
-            raise ConfigError(f"--gps-noise-m must be at least 0, got {self.gps_noise_m}")
+            raise FieldError("gps_noise_m", f"must be at least 0, got {self.gps_noise_m}")
         lo, hi = self.interval_s
         if not 1 <= lo <= hi:
-            raise ConfigError(f"--interval-s must be N or LO-HI with 1 <= LO <= HI, got {lo}-{hi}")
+            raise FieldError("interval_s", f"must be N or LO-HI with 1 <= LO <= HI, got {lo}-{hi}")
         if not 0 <= self.drop < 1:
-            raise ConfigError(f"--drop must be from 0 to below 1, got {self.drop}")
+            raise FieldError("drop", f"must be from 0 to below 1, got {self.drop}")
 
 
 def parse_interval(text: str) -> tuple[int, int]:
-    """``--interval-s``: ``N`` or ``LO-HI`` seconds."""
+    """``interval_s``: ``N`` or ``LO-HI`` seconds."""
     try:
         parts = [int(p) for p in text.split("-")]
     except ValueError:
-        raise ConfigError(f"--interval-s must be N or LO-HI seconds, got {text!r}") from None
+        raise FieldError("interval_s", f"must be N or LO-HI seconds, got {text!r}") from None
     if len(parts) == 1:
         parts = parts * 2
     if len(parts) != 2:
-        raise ConfigError(f"--interval-s must be N or LO-HI seconds, got {text!r}")
+        raise FieldError("interval_s", f"must be N or LO-HI seconds, got {text!r}")
     return parts[0], parts[1]
 
 

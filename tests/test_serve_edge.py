@@ -1,0 +1,365 @@
+"""The service's edge: every number and timestamp checked, every cap, each a 4xx and a counted reason.
+
+Each case asserts the status, the reason counted by the service (and on ``/metrics``), and that
+``/healthz`` answers within a second afterwards.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import re
+import socket
+import time
+from pathlib import Path
+
+import httpx
+import pytest
+from fastapi.testclient import TestClient
+from google.transit import gtfs_realtime_pb2 as rt
+
+from safestop.model.builtin import builtin_scenario
+from safestop.serve.app import FeedSource, ServeOptions, create_app, running_server
+from safestop.serve.engine import MAX_PENDING_IDS, AdvisoryService, Route
+from safestop.serve.feed import VehicleReport, encode_feed
+from safestop.serve.replay import REPLAY_EPOCH_S
+
+EPOCH = REPLAY_EPOCH_S
+PB = {"Content-Type": "application/x-protobuf"}
+BASE = "http://127.0.0.1"
+
+
+@pytest.fixture(scope="module")
+def route() -> Route:
+    return Route.build(builtin_scenario("bellaire-4bus"), None, "lookahead", 5)
+
+
+def _service(route: Route, **kw: object) -> AdvisoryService:
+    fresh = Route.build(route.scenario, route.estimator.shape, "lookahead", 5)
+    return AdvisoryService([fresh], epoch_s=EPOCH, feed_clock=True, **kw)  # type: ignore[arg-type]
+
+
+def _good(service: AdvisoryService, t_s: int, bus: int = 0, vehicle: str | None = None) -> VehicleReport:
+    r = service.routes[0]
+    lat, lon = r.estimator.shape.point_at(300.0 + 5 * (t_s - 100))
+    trip = r.estimator.trip_ids[r.model.timetable.trip_of(bus, 0)]
+    return VehicleReport(vehicle or f"v{bus}", trip, None, EPOCH + t_s, lat, lon, None, 5.0)
+
+
+def _message(service: AdvisoryService, t_s: int, **fields: float) -> bytes:
+    """One vehicle's message with ``fields`` written raw into the protobuf (NaN, infinities, anything)."""
+    msg = rt.FeedMessage()
+    msg.ParseFromString(encode_feed([_good(service, t_s)], EPOCH + t_s))
+    vp = msg.entity[0].vehicle
+    for name, value in fields.items():
+        if name == "timestamp":
+            vp.timestamp = int(value)
+        elif name == "header_timestamp":
+            msg.header.timestamp = int(value)
+        else:
+            setattr(vp.position, name, value)
+    return msg.SerializeToString()
+
+
+def _healthy(client: TestClient | httpx.Client) -> dict[str, object]:
+    started = time.monotonic()
+    resp = client.get("/healthz")
+    assert resp.status_code == 200 and time.monotonic() - started < 1.0
+    return resp.json()  # type: ignore[no-any-return]
+
+
+def _counted(client: TestClient | httpx.Client, reason: str) -> float:
+    for line in client.get("/metrics").text.splitlines():
+        if line.startswith(f'safestop_reports_rejected_total{{reason="{reason}"}}'):
+            return float(line.rsplit(" ", 1)[1])
+    return 0.0
+
+
+NAN, INF = math.nan, math.inf
+
+
+@pytest.mark.parametrize(("fields", "reason"), [
+    ({"latitude": NAN}, "bad_position"), ({"longitude": INF}, "bad_position"), ({"latitude": 91.0}, "bad_position"),
+    ({"longitude": -INF}, "bad_position"),
+    ({"odometer": NAN}, "bad_odometer"), ({"odometer": INF}, "bad_odometer"), ({"odometer": -1e30}, "bad_odometer"),
+    ({"odometer": 50_000.0}, "bad_odometer"),  # finite, but a dozen loops off the trip it reports: not clamped
+    ({"speed": NAN}, "bad_speed"), ({"speed": INF}, "bad_speed"), ({"speed": 1e6}, "bad_speed"),
+    ({"speed": -3.0}, "bad_speed"),
+    ({"timestamp": 1.8e12}, "timestamp_not_seconds"),  # milliseconds
+    ({"header_timestamp": 1.8e12}, "timestamp_not_seconds"),
+    ({"header_timestamp": EPOCH + 365 * 86400}, "future_timestamp"),  # a year ahead of the feed's clock
+])
+def test_a_number_out_of_bounds_is_a_422_with_its_reason(route: Route, fields: dict[str, float],
+                                                         reason: str) -> None:
+    service = _service(route)
+    with TestClient(create_app(service), base_url=BASE) as client:
+        client.post("/v1/vehicle-positions", content=encode_feed([_good(service, 99)], EPOCH + 99), headers=PB)
+        resp = client.post("/v1/vehicle-positions", content=_message(service, 100, **fields), headers=PB)
+        assert resp.status_code == 422, resp.text
+        assert service.rejected[reason] == 1 and _counted(client, reason) == 1.0
+        assert client.get("/v1/advice/v0").json()["state"]["report_t_s"] == 99  # the last good advice stays
+        assert _healthy(client)["rejected"] == {reason: 1}
+
+
+@pytest.mark.parametrize("field", ["latitude", "speed", "odometer"])
+def test_json_nan_and_infinity_are_refused_too(route: Route, field: str) -> None:
+    service = _service(route)
+    body = json.loads(encode_feed([_good(service, 100)], EPOCH + 100, as_json=True))
+    body["entity"][0]["vehicle"]["position"][field] = "NaN"
+    with TestClient(create_app(service), base_url=BASE) as client:
+        resp = client.post("/v1/vehicle-positions", content=json.dumps(body), headers={
+            "Content-Type": "application/json"})
+        reason = {"latitude": "bad_position", "speed": "bad_speed", "odometer": "bad_odometer"}[field]
+        assert resp.status_code == 422 and resp.json()["rejected"] == {reason: 1}
+        assert _counted(client, reason) == 1.0
+        _healthy(client)
+
+
+def test_good_reports_beside_a_bad_one_get_their_advice(route: Route) -> None:
+    service = _service(route)
+    msg = rt.FeedMessage()
+    msg.ParseFromString(encode_feed([_good(service, 100, 0), _good(service, 100, 1)], EPOCH + 100))
+    msg.entity[1].vehicle.position.latitude = NAN
+    with TestClient(create_app(service), base_url=BASE) as client:
+        resp = client.post("/v1/vehicle-positions", content=msg.SerializeToString(), headers=PB)
+        got = resp.json()
+        assert resp.status_code == 200 and got["accepted"] == 1 and got["rejected"] == {"bad_position": 1}
+        assert [a["vehicle_id"] for a in got["advice"]] == ["v0"]
+        _healthy(client)
+
+
+def test_a_bus_repeated_in_a_message_is_decided_once(route: Route) -> None:
+    service = _service(route)
+    copies = [_good(service, 100)] * 300 + [_good(service, 101)]  # the newest copy is the one taken
+    with TestClient(create_app(service), base_url=BASE) as client:
+        resp = client.post("/v1/vehicle-positions", content=encode_feed(copies, EPOCH + 101), headers=PB)
+        got = resp.json()
+        assert resp.status_code == 200 and got["accepted"] == 1 and got["rejected"] == {"duplicate_in_message": 300}
+        assert len(got["advice"]) == 1 and got["advice"][0]["state"]["report_t_s"] == 101
+        assert service.m_decision._sum is not None  # noqa: SLF001 - the histogram exists
+        decisions = [m for m in service.registry.collect() if m.name == "safestop_decision_seconds"][0]
+        assert [s.value for s in decisions.samples if s.name.endswith("_count")] == [1.0]
+        assert _counted(client, "duplicate_in_message") == 300.0
+        _healthy(client)
+
+
+def test_a_message_of_more_vehicles_than_the_limit_is_refused_whole(route: Route) -> None:
+    service = _service(route, max_vehicles=20)
+    reports = [_good(service, 100, 0, vehicle=f"x{i}") for i in range(21)]
+    with TestClient(create_app(service), base_url=BASE) as client:
+        resp = client.post("/v1/vehicle-positions", content=encode_feed(reports, EPOCH + 100), headers=PB)
+        assert resp.status_code == 413 and "limit of 20" in resp.json()["detail"]
+        assert service.accepted == 0 and _counted(client, "too_many_vehicles") == 1.0
+        _healthy(client)
+
+
+@pytest.mark.parametrize(("timestamp", "reason"), [
+    ("Infinity", "bad_timestamp"), ("NaN", "bad_timestamp"), ('"soon"', "bad_timestamp"),
+    (str(EPOCH + 100 + 365 * 86400), "future_timestamp"), (str((EPOCH + 100) * 1000), "timestamp_not_seconds"),
+    (str(EPOCH - 3600), "too_old"),
+])
+def test_stop_counts_check_their_timestamp(route: Route, timestamp: str, reason: str) -> None:
+    service = _service(route)
+    with TestClient(create_app(service), base_url=BASE) as client:
+        client.post("/v1/vehicle-positions", content=encode_feed([_good(service, 100)], EPOCH + 100), headers=PB)
+        body = '{"timestamp": ' + timestamp + ', "stops": [{"stop": 1, "waiting": 3}]}'
+        resp = client.post("/v1/stop-counts", content=body, headers={"Content-Type": "application/json"})
+        assert resp.status_code == 422 and reason in resp.json()["detail"]
+        assert _counted(client, reason) == 1.0
+        assert all(q["expected_waiting"] >= 0 for q in client.get("/v1/advice").json()["routes"][0]["stops"])
+        _healthy(client)
+
+
+@pytest.mark.parametrize("waiting", ["1e9", "2.5", "-1", "true", '"3"'])
+def test_stop_counts_are_whole_numbers_in_range(route: Route, waiting: str) -> None:
+    service = _service(route)
+    with TestClient(create_app(service), base_url=BASE) as client:
+        body = '{"timestamp": ' + str(EPOCH) + ', "stops": [{"stop": 1, "waiting": ' + waiting + '}]}'
+        resp = client.post("/v1/stop-counts", content=body, headers={"Content-Type": "application/json"})
+        assert resp.status_code == 400 and _counted(client, "bad_count") == 1.0
+        _healthy(client)
+
+
+def test_onboard_counts_of_unknown_vehicles_are_kept_up_to_a_limit(route: Route) -> None:
+    service = _service(route)
+    with TestClient(create_app(service), base_url=BASE) as client:
+        sent, accepted = 0, 0
+        while sent < MAX_PENDING_IDS + 2000:
+            vehicles = [{"vehicle_id": f"ghost-{sent + i}", "onboard": 1} for i in range(4000)]
+            resp = client.post("/v1/stop-counts", json={"timestamp": EPOCH, "vehicles": vehicles})
+            sent += len(vehicles)
+            accepted += resp.json()["accepted"] if resp.status_code == 200 else 0
+        assert accepted == MAX_PENDING_IDS
+        assert sum(len(r.estimator.pending_onboard) for r in service.routes) == MAX_PENDING_IDS
+        assert _counted(client, "too_many_ids") == sent - MAX_PENDING_IDS
+        _healthy(client)
+
+
+def test_a_body_trickled_in_is_cut_off(route: Route) -> None:
+    service = _service(route)
+    with running_server(create_app(service, ServeOptions(body_timeout_s=1.0))) as url:
+        host, port = url.removeprefix("http://").split(":")
+        started = time.monotonic()
+        with socket.create_connection((host, int(port)), timeout=5) as sock:
+            sock.sendall(b"POST /v1/vehicle-positions HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+                         b"Content-Type: application/x-protobuf\r\nContent-Length: 100\r\n\r\n")
+            answer = b""
+            for _ in range(40):  # one byte every 0.1 s: 4 s if the service waited for the whole body
+                try:
+                    sock.sendall(b"\x0a")
+                except OSError:
+                    break
+                sock.settimeout(0.1)
+                try:
+                    answer += sock.recv(4096)
+                except TimeoutError:
+                    continue
+                if answer:
+                    break
+        assert answer.startswith(b"HTTP/1.1 408"), answer[:200]
+        assert time.monotonic() - started < 2.5
+        with httpx.Client(base_url=url) as client:
+            assert _counted(client, "slow_body") == 1.0
+            _healthy(client)
+
+
+def test_the_poll_loop_reads_a_good_file_after_a_bad_one(route: Route, tmp_path: Path) -> None:
+    service = _service(route)
+    feed = tmp_path / "positions.pb"
+    feed.write_bytes(_message(service, 100, latitude=NAN))
+    opts = ServeOptions(feed=FeedSource(str(feed), poll_s=0.1))
+    with TestClient(create_app(service, opts), base_url=BASE) as client:
+        deadline = time.monotonic() + 10
+        while service.rejected["bad_position"] == 0:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        feed.write_bytes(b"\x0a\xff\xff\xff")  # not even a message
+        while service.rejected["malformed"] == 0:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        feed.write_bytes(encode_feed([_good(service, 101)], EPOCH + 101))
+        while service.accepted == 0:
+            assert time.monotonic() < deadline, service.rejected
+            time.sleep(0.05)
+        assert client.get("/v1/advice/v0").json()["state"]["report_t_s"] == 101
+        assert _healthy(client)["status"] == "ok"
+
+
+def test_the_poll_loop_survives_what_the_service_does_not_expect(route: Route, tmp_path: Path) -> None:
+    """A poll that raises something unforeseen is counted, and polling goes on."""
+    service = _service(route)
+    feed = tmp_path / "positions.pb"
+    feed.write_bytes(encode_feed([_good(service, 100)], EPOCH + 100))
+    calls = {"n": 0}
+    real = service.ingest_body
+
+    def flaky(*args: object, **kw: object) -> object:
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise RuntimeError("a fault nobody foresaw")
+        return real(*args, **kw)  # type: ignore[arg-type]
+
+    service.ingest_body = flaky  # type: ignore[method-assign]
+    with TestClient(create_app(service, ServeOptions(feed=FeedSource(str(feed), poll_s=0.1))), base_url=BASE):
+        deadline = time.monotonic() + 10
+        while service.accepted == 0:
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+    assert service.fetch_errors["poll_error"] == 1
+
+
+def test_unknown_vehicles_and_trips_are_shown_and_logged_at_most_once_a_minute(
+        route: Route, caplog: pytest.LogCaptureFixture) -> None:
+    service = _service(route)
+    strangers = [VehicleReport(f"stranger-{i}", "no-such-trip", None, EPOCH + 100, 29.7, -95.45) for i in range(3)]
+    lost = [VehicleReport("lost-7", None, None, EPOCH + 100, 29.7, -95.45)]
+    with caplog.at_level("WARNING", logger="safestop.serve"), TestClient(create_app(service), base_url=BASE) as c:
+        for t in (100, 101):
+            c.post("/v1/vehicle-positions", content=encode_feed(strangers + lost, EPOCH + t), headers=PB)
+        unknown = c.get("/v1/advice").json()["unknown"]
+        assert unknown["trips"] == [{"id": "no-such-trip", "reports": 6, "last_seen": EPOCH + 101}]
+        assert unknown["vehicles"] == [{"id": "lost-7", "reports": 2, "last_seen": EPOCH + 101}]
+        assert _healthy(c)["unknown"] == unknown
+    notes = [r for r in caplog.records if "unknown" in r.getMessage()]
+    assert len(notes) == 1 and "no-such-trip" in notes[0].getMessage()
+
+
+def test_reading_a_feed_while_a_poll_waits_is_not_blocked(route: Route) -> None:
+    """A slow client's body does not hold up another client's report (the loop is not blocked)."""
+    service = _service(route)
+
+    async def both(url: str) -> float:
+        reader, writer = await asyncio.open_connection(*url.removeprefix("http://").split(":"))
+        writer.write(b"POST /v1/vehicle-positions HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 100\r\n\r\n")
+        await writer.drain()
+        async with httpx.AsyncClient(base_url=url) as client:
+            started = time.monotonic()
+            resp = await client.post("/v1/vehicle-positions", headers=PB,
+                                     content=encode_feed([_good(service, 100)], EPOCH + 100))
+            assert resp.status_code == 200 and resp.json()["accepted"] == 1
+            took = time.monotonic() - started
+        writer.close()
+        return took
+
+    with running_server(create_app(service, ServeOptions(body_timeout_s=5.0))) as url:
+        assert asyncio.run(both(url)) < 1.0
+
+
+@pytest.mark.parametrize(("args", "flag"), [
+    (["--host", "0.0.0.0", "--token", " "], "--token"), (["--token", ""], "--token"),
+    (["--data", "FILE"], "--data"), (["--vehicle-positions", "nosuch.pb"], "--vehicle-positions"),
+    (["--vehicle-positions", "ftp://agency.example/vp.pb"], "--vehicle-positions"),
+    (["--host", "192.0.2.1"], "--token"), (["--shape", "nosuch.csv"], "--shape"),
+])
+def test_serve_refuses_unsafe_or_missing_inputs_in_one_line(args: list[str], flag: str, tmp_path: Path,
+                                                            capsys: pytest.CaptureFixture[str],
+                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    from safestop.cli.main import main
+
+    monkeypatch.delenv("SAFESTOP_TOKEN", raising=False)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "FILE").write_text("mine\n")
+    with pytest.raises(SystemExit) as exc:
+        main(["serve", "--port", "0", *args])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and flag in err[0], err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["FILE"] and (tmp_path / "FILE").read_text() == "mine\n"
+
+
+def test_any_loopback_address_serves_without_a_token_as_the_help_says() -> None:
+    from safestop.cli.serve import check_serve_flags, served_names
+    from safestop.errors import ConfigError
+
+    for host in ("127.0.0.1", "127.0.0.2", "::1", "localhost"):
+        check_serve_flags(host, None, None, None, False)
+    with pytest.raises(ConfigError, match="loopback address"):
+        check_serve_flags("10.0.0.1", None, None, None, False)
+    assert {"127.0.0.2:8080", "127.0.0.2", "localhost:8080"} <= set(served_names("127.0.0.2", 8080))
+
+
+def test_serve_on_port_0_prints_the_port_it_bound(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    src = str(Path(__file__).resolve().parent.parent / "src")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([src, os.environ.get("PYTHONPATH", "")])}
+    env.pop("SAFESTOP_TOKEN", None)
+    proc = subprocess.Popen([sys.executable, "-m", "safestop.cli.main", "serve", "--scenario", "bellaire-4bus",
+                             "--port", "0", "--horizon", "5"], env=env, cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        port = int(re.search(r"http://127\.0\.0\.1:(\d+) ", line).group(1))  # type: ignore[union-attr]
+        assert port > 0, line
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=5) as client:
+            assert _healthy(client)["status"] == "no reports yet"
+            # DNS rebinding: the same socket asked for another name is refused, and counted
+            assert client.get("/v1/advice", headers={"Host": "evil.example"}).status_code == 421
+            assert _counted(client, "bad_host") == 1.0
+    finally:
+        proc.terminate()
+        proc.wait(timeout=20)
