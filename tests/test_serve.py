@@ -127,9 +127,9 @@ def test_advice_for_a_reported_bus_comes_from_the_controller(route: Route) -> No
         assert client.get("/openapi.json").json()["paths"]["/v1/advice"]
         # the API page and every file it loads come from the service itself, none from a CDN
         page = client.get("/docs")
-        assert page.status_code == 200 and "/openapi.json" in page.text
+        assert page.status_code == 200 and "/openapi.json" in client.get("/docs/init.js").text
         scripts = re.findall(r'(?:src|href)="([^"]+)"', page.text)
-        assert scripts and all(u.startswith("/docs/static/") for u in scripts), scripts
+        assert scripts and all(u.startswith("/docs/") for u in scripts), scripts
         for url in scripts:
             assert client.get(url).status_code == 200, url
 

@@ -85,3 +85,41 @@ def test_live_page_renders_updates_and_marks_a_stale_bus() -> None:
     assert re.search(r'<tr class="stale" data-vehicle="silent-bus">', dom.stdout)
     assert dom.stdout.count('class="stop"') == 4  # the loop's four stops
     assert shot.is_file() and shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+MARKUP = "<img src=x onerror=\"document.body.dataset.ran='img'\">"
+SCRIPTED_TRIP = "<script>document.body.dataset.ran='script'</script>"
+
+
+def test_markup_in_a_vehicle_id_is_shown_as_text_and_nothing_runs() -> None:
+    browser = chromium_or_skip()
+    route = Route.build(builtin_scenario("bellaire-4bus"), None, "lookahead", 5)
+    service = AdvisoryService([route], epoch_s=REPLAY_EPOCH_S, feed_clock=True)
+    trip = route.estimator.trip_ids[route.model.timetable.trip_of(0, 0)]
+    lat, lon = route.estimator.shape.point_at(300.0)
+    reports = [VehicleReport(MARKUP, trip, None, REPLAY_EPOCH_S + 200, lat, lon, None, 5.0),
+               VehicleReport("stranger" + MARKUP, SCRIPTED_TRIP, None, REPLAY_EPOCH_S + 200, lat, lon, None, 5.0)]
+    with running_server(create_app(service)) as url, httpx.Client(base_url=url, timeout=5) as client:
+        got = client.post("/v1/vehicle-positions", content=encode_feed(reports, REPLAY_EPOCH_S + 200)).json()
+        assert got["accepted"] == 1 and got["rejected"] == {"unknown_trip": 1}
+        with tempfile.TemporaryDirectory(prefix="chromium-profile-") as profile:
+            dom = _run(browser, Path(profile), "--virtual-time-budget=3000", "--dump-dom", f"{url}/")
+    assert re.search(r'<body[^>]*data-updates="[1-9]', dom.stdout), dom.stderr[-2000:]  # the page rendered
+    assert "data-ran" not in dom.stdout  # neither the image's handler nor the script ran
+    assert "<img" not in dom.stdout and "<script>document" not in dom.stdout  # no element was made of them
+    assert "&lt;img src=x onerror=" in dom.stdout  # the id is shown, as text, in the table
+    assert "&lt;script&gt;document.body.dataset.ran" in dom.stdout  # and the unknown trip's id too
+
+
+def test_docs_renders_the_openapi_description_and_lists_the_operations() -> None:
+    browser = chromium_or_skip()
+    route = Route.build(builtin_scenario("bellaire-4bus"), None, "lookahead", 5)
+    service = AdvisoryService([route], epoch_s=REPLAY_EPOCH_S, feed_clock=True)
+    with running_server(create_app(service)) as url:
+        with tempfile.TemporaryDirectory(prefix="chromium-profile-") as profile:
+            dom = _run(browser, Path(profile), "--virtual-time-budget=8000", "--dump-dom", f"{url}/docs")
+    assert "Unable to render this definition" not in dom.stdout
+    listed = re.findall(r'class="opblock-summary-method">(\w+)</span>.*?data-path="([^"]+)"', dom.stdout)
+    assert {("POST", "/v1/vehicle-positions"), ("POST", "/v1/stop-counts"), ("GET", "/v1/advice"),
+            ("GET", "/v1/advice/{vehicle_id}"), ("GET", "/v1/advice/stream"), ("GET", "/healthz"),
+            ("GET", "/metrics")} <= set(listed), (listed, dom.stderr[-2000:])

@@ -20,6 +20,7 @@ from fastapi.testclient import TestClient
 from google.transit import gtfs_realtime_pb2 as rt
 
 from safestop.model.builtin import builtin_scenario
+from safestop.model.plant import DWELL
 from safestop.serve.app import FeedSource, ServeOptions, create_app, running_server
 from safestop.serve.engine import MAX_PENDING_IDS, AdvisoryService, Route
 from safestop.serve.feed import VehicleReport, encode_feed
@@ -363,3 +364,97 @@ def test_serve_on_port_0_prints_the_port_it_bound(tmp_path: Path) -> None:
     finally:
         proc.terminate()
         proc.wait(timeout=20)
+
+
+@pytest.mark.parametrize(("headers", "status", "reason"), [
+    ({"Origin": "https://evil.example", **PB}, 403, "cross_site"),
+    ({"Origin": "null", **PB}, 403, "cross_site"),
+    ({"Sec-Fetch-Site": "cross-site", **PB}, 403, "cross_site"),
+    ({"Content-Type": "text/plain"}, 415, "bad_content_type"),
+    ({"Content-Type": "application/x-www-form-urlencoded"}, 415, "bad_content_type"),
+    ({"Content-Type": "multipart/form-data; boundary=x"}, 415, "bad_content_type"),
+    ({"Host": "evil.example", **PB}, 421, "bad_host"),
+])
+@pytest.mark.parametrize("token", [None, "s3cret"])
+def test_cross_site_writes_and_foreign_hosts_are_refused_with_or_without_a_token(
+        route: Route, headers: dict[str, str], status: int, reason: str, token: str | None) -> None:
+    service = _service(route)
+    auth = {"Authorization": f"Bearer {token}"} if token else {}
+    with TestClient(create_app(service, ServeOptions(token=token)), base_url=BASE) as client:
+        body = encode_feed([_good(service, 100)], EPOCH + 100)
+        resp = client.post("/v1/vehicle-positions", content=body, headers={**headers, **auth})
+        assert resp.status_code == status and service.accepted == 0
+        assert _counted(client, reason) == 1.0
+        same_site = client.post("/v1/vehicle-positions", content=body, headers={
+            **PB, **auth, "Origin": "http://127.0.0.1", "Sec-Fetch-Site": "same-origin"})
+        assert same_site.status_code == 200 and same_site.json()["accepted"] == 1
+        _healthy(client)
+
+
+def test_every_answer_carries_a_policy_that_allows_no_inline_script(route: Route) -> None:
+    service = _service(route)
+    with TestClient(create_app(service), base_url=BASE) as client:
+        for path in ("/", "/page.js", "/docs", "/docs/init.js", "/v1/advice", "/healthz"):
+            resp = client.get(path)
+            csp = resp.headers["content-security-policy"]
+            assert resp.status_code == 200 and "script-src 'self';" in csp and "unsafe-inline" not in csp.split(
+                "script-src")[1].split(";")[0], path
+            assert resp.headers["x-content-type-options"] == "nosniff"
+        for path in ("/", "/docs"):
+            assert not re.search(r"<script(?![^>]*\bsrc=)[^>]*>", client.get(path).text), path  # none inline
+        assert "innerHTML" not in client.get("/page.js").text
+
+
+def test_the_openapi_description_has_every_body(route: Route) -> None:
+    service = _service(route)
+    with TestClient(create_app(service), base_url=BASE) as client:
+        spec = client.get("/openapi.json").json()
+    assert spec["openapi"].startswith("3.1")
+    paths = spec["paths"]
+    feed = paths["/v1/vehicle-positions"]["post"]
+    assert set(feed["requestBody"]["content"]) == {"application/x-protobuf", "application/json"}
+    assert feed["responses"]["200"]["content"]["application/json"]["schema"] == {"$ref": "#/components/schemas/Ingest"}
+    counts = paths["/v1/stop-counts"]["post"]["requestBody"]["content"]["application/json"]["schema"]
+    assert counts == {"$ref": "#/components/schemas/StopCounts"}
+    schemas = spec["components"]["schemas"]
+    assert schemas["StopCounts"]["properties"]["stops"]["items"] == {"$ref": "#/components/schemas/StopCount"}
+    for path, model in (("/v1/advice", "Snapshot"), ("/v1/advice/{vehicle_id}", "Advice"), ("/healthz", "Health")):
+        ok = paths[path]["get"]["responses"]["200"]["content"]["application/json"]["schema"]
+        assert ok == {"$ref": f"#/components/schemas/{model}"}, path
+
+    def refs(node: object) -> set[str]:
+        if isinstance(node, dict):
+            return {v for k, v in node.items() if k == "$ref"} | {r for v in node.values() for r in refs(v)}
+        return {r for v in node for r in refs(v)} if isinstance(node, list) else set()
+
+    assert {r.rsplit("/", 1)[1] for r in refs(spec)} <= set(schemas)  # every reference resolves
+
+
+def test_without_counts_the_queue_drains_as_a_dwelling_bus_boards(route: Route) -> None:
+    service = _service(route)
+    r = service.routes[0]
+    est, model = r.estimator, r.model
+    trip = est.trip_ids[model.timetable.trip_of(0, 0)]
+    at = r.scenario.route.stops[2].position_m
+    lat, lon = est.shape.point_at(at)
+
+    def report(t_s: int, status: str) -> VehicleReport:
+        return VehicleReport("v0", trip, None, EPOCH + t_s, lat, lon, None, 0.0, 3, None, status)
+
+    with TestClient(create_app(service), base_url=BASE) as client:
+        client.post("/v1/vehicle-positions", content=encode_feed([report(590, "IN_TRANSIT_TO")], EPOCH + 590),
+                    headers=PB)
+        client.post("/v1/vehicle-positions", content=encode_feed([report(600, "STOPPED_AT")], EPOCH + 600),
+                    headers=PB)
+        tr = est.tracks[0]
+        assert tr.mode == DWELL and tr.leg % est.n_stops == 2  # dwelling at stop 2
+        seen = []
+        for t in range(600, 660, 5):
+            client.post("/v1/vehicle-positions", content=encode_feed([], EPOCH + t), headers=PB)
+            shown = client.get("/v1/advice").json()["routes"][0]["stops"][2]["expected_waiting"]
+            undrained = est.queue(2, t, drain=False)
+            boarded = math.floor((t - tr.arrival_s) * model.board_rate + 1e-9)
+            assert shown == max(0, undrained - min(boarded, model.capacity - tr.onboard)), t
+            seen.append((undrained, shown))
+    assert seen[0][1] > 0 and seen[-1][1] < seen[-1][0]  # riders waited at the arrival, and the bus took them on
+    assert seen[-1][1] == 0

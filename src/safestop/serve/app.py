@@ -25,14 +25,16 @@ from typing import Any
 import httpx
 import uvicorn
 from fastapi import FastAPI, HTTPException, Request
-from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingResponse
 from fastapi.staticfiles import StaticFiles
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
-from swagger_ui_bundle import swagger_ui_path
+
+SWAGGER_UI = Path(__import__("swagger_ui").__file__).parent / "static"
+"""Swagger UI 5 (it reads OpenAPI 3.1), shipped by the swagger-ui-py package: /docs needs no CDN."""
 
 from safestop.serve.engine import AdvisoryService
 from safestop.serve.feed import DEFAULT_MAX_BODY_BYTES, FeedDecodeError
+from safestop.serve.schema import FEED_MESSAGE, Advice, Health, Ingest, Snapshot, request_schemas
 
 __all__ = ["FeedSource", "ServeOptions", "create_app", "running_server"]
 
@@ -164,19 +166,32 @@ def create_app(service: AdvisoryService, options: ServeOptions | None = None) ->
                 _write_atomic(opts.data_dir / "advice-last.json", json.dumps(service.snapshot(), indent=1).encode())
 
     # docs_url=None: FastAPI's own /docs page loads Swagger UI from a CDN, which a control room's
-    # network may not reach; the page below serves the same UI from the swagger-ui-bundle package.
+    # network may not reach, and starts it with an inline script, which the CSP forbids; the page
+    # below serves Swagger UI 5 from the swagger-ui-py package and starts it from a served file.
     app = FastAPI(title="safestop advisory service", version="0.1.0", lifespan=lifespan,
                   docs_url=None, redoc_url=None,
                   description="GTFS-realtime vehicle positions in; speed and holding advice from the look-ahead "
                               "controller out. See docs/serve.md.")
-    app.mount("/docs/static", StaticFiles(directory=str(swagger_ui_path)), name="swagger-ui")
+    app.mount("/docs/static", StaticFiles(directory=str(SWAGGER_UI)), name="swagger-ui")
 
     @app.get("/docs", include_in_schema=False)
     async def api_page() -> HTMLResponse:
-        return get_swagger_ui_html(openapi_url=app.openapi_url or "/openapi.json", title=f"{app.title}: API",
-                                   swagger_js_url="/docs/static/swagger-ui-bundle.js",
-                                   swagger_css_url="/docs/static/swagger-ui.css",
-                                   swagger_favicon_url="/docs/static/favicon-32x32.png")
+        return HTMLResponse(_asset("docs.html"))
+
+    @app.get("/docs/init.js", include_in_schema=False)
+    async def api_page_js() -> Response:
+        return Response(_asset("docs.js"), media_type="text/javascript")
+
+    base_openapi = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            spec = base_openapi()
+            spec.setdefault("components", {}).setdefault("schemas", {}).update(request_schemas())
+            app.openapi_schema = spec
+        return app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
     def check_token(request: Request) -> None:
         if opts.token is None:
@@ -214,7 +229,9 @@ def create_app(service: AdvisoryService, options: ServeOptions | None = None) ->
     async def page_js() -> Response:
         return Response(_asset("page.js"), media_type="text/javascript")
 
-    @app.post("/v1/vehicle-positions", summary="GTFS-realtime FeedMessage with VehiclePositions (protobuf or JSON)")
+    @app.post("/v1/vehicle-positions", summary="GTFS-realtime FeedMessage with VehiclePositions (protobuf or JSON)",
+              response_model=Ingest, openapi_extra={"requestBody": FEED_MESSAGE},
+              responses={422: {"model": Ingest, "description": "every report refused for its own values"}})
     async def post_positions(request: Request) -> JSONResponse:
         arrived = time.perf_counter()
         check_token(request)
@@ -228,7 +245,9 @@ def create_app(service: AdvisoryService, options: ServeOptions | None = None) ->
             _record(opts.data_dir, body, ctype)
         return JSONResponse(result.to_json(), status_code=result.status)
 
-    @app.post("/v1/stop-counts", summary="Passenger counts at stops and on board (automatic passenger counters)")
+    @app.post("/v1/stop-counts", summary="Passenger counts at stops and on board (automatic passenger counters)",
+              response_model=Ingest, openapi_extra={"requestBody": {"required": True, "content": {
+                  "application/json": {"schema": {"$ref": "#/components/schemas/StopCounts"}}}}})
     async def post_counts(request: Request) -> JSONResponse:
         check_token(request)
         body = await read_body(request)
@@ -250,7 +269,8 @@ def create_app(service: AdvisoryService, options: ServeOptions | None = None) ->
                                                                  "tracked yet (too_many_ids)")
         return JSONResponse(result.to_json())
 
-    @app.get("/v1/advice", summary="Every bus's advice, the stops' expected queues and the routes")
+    @app.get("/v1/advice", summary="Every bus's advice, the stops' expected queues and the routes",
+             response_model=Snapshot)
     async def advice() -> JSONResponse:
         return JSONResponse(service.snapshot())
 
@@ -272,14 +292,14 @@ def create_app(service: AdvisoryService, options: ServeOptions | None = None) ->
 
         return StreamingResponse(events(), media_type="text/event-stream", headers={"Cache-Control": "no-store"})
 
-    @app.get("/v1/advice/{vehicle_id}", summary="One vehicle's advice")
+    @app.get("/v1/advice/{vehicle_id}", summary="One vehicle's advice", response_model=Advice)
     async def advice_one(vehicle_id: str) -> JSONResponse:
         found = service.advice_of(vehicle_id)
         if found is None:
             raise HTTPException(404, f"vehicle {vehicle_id!r} is not tracked")
         return JSONResponse(found)
 
-    @app.get("/healthz", summary="Liveness and the feed's age")
+    @app.get("/healthz", summary="Liveness and the feed's age", response_model=Health)
     async def healthz() -> JSONResponse:
         return JSONResponse(service.health())
 

@@ -16,7 +16,8 @@ report the estimator takes, in this order of trust:
   (the expected queue at departure) less the expected alighting of the scenario's rule (the paper's
   mean draw, the stop's share, or the OD table's expected share) at every stop since the depot;
 * queues: the last posted count, or 0 at the last estimated departure, whichever is later, plus
-  the scenario demand's expected batches since then.
+  the scenario demand's expected batches since then, less what a bus dwelling there has boarded
+  since it arrived (or since the count) at the scenario's mean boarding rate.
 docs/serve.md gives the errors of each on simulated feeds.
 """
 
@@ -294,7 +295,7 @@ class RouteEstimator:
             return onboard, at  # a count newer than the change seen
         m = self.model
         if prev.mode == DWELL and (leg > prev.leg or not dwelling):  # departed: the queue boarded
-            onboard = min(m.capacity, onboard + self.queue(prev.leg % self.n_stops, event_t))
+            onboard = min(m.capacity, onboard + self.queue(prev.leg % self.n_stops, event_t, drain=False))
             at = event_t
         if dwelling and (prev.leg != leg or prev.mode != DWELL):  # arrived
             stop = leg % self.n_stops
@@ -330,8 +331,12 @@ class RouteEstimator:
         else:
             self.pending_onboard[vehicle_id] = (t_s, onboard)
 
-    def queue(self, stop: int, t_s: int) -> int:
-        """Expected waiting passengers at ``stop`` at the start of second ``t_s`` (whole passengers)."""
+    def queue(self, stop: int, t_s: int, drain: bool = True) -> int:
+        """Expected waiting passengers at ``stop`` at the start of second ``t_s`` (whole passengers).
+
+        With ``drain``, less the riders the buses dwelling there have boarded since they arrived (or
+        since the last count, if later) at the scenario's mean boarding rate, as far as they have room.
+        """
         q = self.queues[stop]
         if q.count_t_s >= q.departure_t_s and q.count_t_s >= 0:
             base, since = q.count, q.count_t_s
@@ -340,7 +345,23 @@ class RouteEstimator:
         if since > t_s:  # a count taken after the second asked about: it is the best known
             return base
         expected = self._expected_until(stop, t_s) - (self._expected_until(stop, since) if since >= 0 else 0.0)
-        return int(base + math.floor(expected + 0.5))
+        waiting = int(base + math.floor(expected + 0.5))
+        if drain and waiting > 0:
+            waiting = max(0, waiting - self._boarded_since(stop, t_s, since))
+        return waiting
+
+    def _boarded_since(self, stop: int, t_s: int, since: int) -> int:
+        """Riders the buses dwelling at ``stop`` boarded from their arrival (or ``since``) to ``t_s``."""
+        m = self.model
+        boarded = 0
+        for tr in self.tracks.values():
+            if tr.mode != DWELL or tr.leg % self.n_stops != stop:
+                continue
+            start = max(tr.arrival_s, since)
+            if t_s > start:
+                room = max(0, m.capacity - tr.onboard)
+                boarded += min(room, math.floor((t_s - start) * m.board_rate + 1e-9))
+        return boarded
 
     def _expected_until(self, stop: int, t_s: int) -> float:
         """Expected passengers of every batch at ``stop`` from second 0 to ``t_s`` (a running sum, grown on demand)."""
