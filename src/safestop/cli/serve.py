@@ -121,7 +121,7 @@ def served_names(host: str, port: int) -> tuple[str, ...]:
     if host in ("0.0.0.0", "::", ""):
         names |= {"127.0.0.1", "localhost", "[::1]", socket.gethostname(), socket.getfqdn()}
         with contextlib.suppress(OSError):
-            names |= {info[4][0] for info in socket.getaddrinfo(socket.gethostname(), None)}
+            names |= {str(info[4][0]) for info in socket.getaddrinfo(socket.gethostname(), None)}
     out = set()
     for n in names:
         shown = f"[{n}]" if ":" in n and not n.startswith("[") else n

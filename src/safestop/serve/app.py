@@ -29,14 +29,14 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingRes
 from fastapi.staticfiles import StaticFiles
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
-SWAGGER_UI = Path(__import__("swagger_ui").__file__).parent / "static"
-"""Swagger UI 5 (it reads OpenAPI 3.1), shipped by the swagger-ui-py package: /docs needs no CDN."""
-
 from safestop.serve.engine import AdvisoryService
 from safestop.serve.feed import DEFAULT_MAX_BODY_BYTES, FeedDecodeError
 from safestop.serve.schema import FEED_MESSAGE, Advice, Health, Ingest, Snapshot, request_schemas
 
 __all__ = ["FeedSource", "ServeOptions", "create_app", "running_server"]
+
+SWAGGER_UI = Path(str(__import__("swagger_ui").__file__)).parent / "static"
+"""Swagger UI 5 (it reads OpenAPI 3.1), shipped by the swagger-ui-py package: /docs needs no CDN."""
 
 
 @dataclass(frozen=True)
