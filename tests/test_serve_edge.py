@@ -458,3 +458,64 @@ def test_without_counts_the_queue_drains_as_a_dwelling_bus_boards(route: Route) 
             seen.append((undrained, shown))
     assert seen[0][1] > 0 and seen[-1][1] < seen[-1][0]  # riders waited at the arrival, and the bus took them on
     assert seen[-1][1] == 0
+
+
+def test_behind_the_service_sheds_work_with_a_counted_reason_instead_of_spiralling(route: Route) -> None:
+    clock = {"now": EPOCH + 100.5}
+    fresh = [Route.build(route.scenario, route.estimator.shape, "lookahead", 5)]
+    service = AdvisoryService(fresh, epoch_s=EPOCH, wall_clock=lambda: clock["now"])
+    service.max_refresh_per_tick = 1
+    with TestClient(create_app(service, ServeOptions(tick_s=3600.0)), base_url=BASE) as client:
+        reports = [_good(service, 100, bus) for bus in range(3)]
+        assert client.post("/v1/vehicle-positions", content=encode_feed(reports, EPOCH + 100),
+                           headers=PB).json()["accepted"] == 3
+        clock["now"] = EPOCH + 103.5
+        t_now = service.start_tick(lag_s=0.0)
+        assert t_now == 103
+        service.tick_route(0, t_now)  # three buses due, one a tick: two shed, the oldest advice first
+        assert service.rejected["shed"] == 2 and sum(a["t_s"] == 103 for a in fresh[0].advice.values()) == 1
+        clock["now"] = EPOCH + 104.5
+        service.start_tick(lag_s=2.0)  # the tick came 2 s late: behind
+        service.tick_route(0, 104)
+        assert service.rejected["shed"] == 4 and _healthy(client)["behind"] is True
+        late = [_good(service, 99 + 2, 0)]  # a report 3.5 s old while behind: folded in, not decided
+        got = client.post("/v1/vehicle-positions", content=encode_feed(late, EPOCH + 101), headers=PB).json()
+        assert got["accepted"] == 1 and got["rejected"] == {"shed": 1} and got["advice"] == []
+        assert fresh[0].estimator.tracks[0].t_s == 101
+        fresh_report = [_good(service, 104, 1)]  # a fresh one is still decided
+        got = client.post("/v1/vehicle-positions", content=encode_feed(fresh_report, EPOCH + 104), headers=PB).json()
+        assert got["accepted"] == 1 and len(got["advice"]) == 1
+        assert _counted(client, "shed") == 5.0
+        service.start_tick(lag_s=0.0)
+        assert _healthy(client)["behind"] is False
+
+
+def test_a_folder_of_scenarios_is_one_route_each_with_the_shape_beside_it(tmp_path: Path) -> None:
+    from safestop.cli.serve import build_routes
+    from safestop.model.scenario import Scenario
+
+    base = builtin_scenario("bellaire-4bus").model_dump()
+    for name in ("route-b", "route-a"):
+        (tmp_path / f"{name}.toml").write_text(Scenario.from_dict({**base, "name": name}).to_toml())
+    pts = [(29.70, -95.46), (29.70, -95.45), (29.71, -95.45), (29.71, -95.46)]
+    (tmp_path / "route-b.csv").write_text("lat,lon\n" + "".join(f"{a},{b}\n" for a, b in pts))
+    (tmp_path / "notes.txt").write_text("not a scenario")
+    routes = build_routes([str(tmp_path)], [], "lookahead", 5)
+    assert [r.name for r in routes] == ["route-a", "route-b"]
+    assert len(routes[1].estimator.shape.lat) == 5 and len(routes[0].estimator.shape.lat) > 100  # csv; circle
+    service = AdvisoryService(routes, epoch_s=EPOCH, feed_clock=True)
+    trip = routes[1].estimator.trip_ids[0]
+    lat, lon = routes[1].estimator.shape.point_at(50.0)
+    report = VehicleReport("b-1", trip, None, EPOCH + 10, lat, lon, None, 5.0)
+    got = service.ingest(EPOCH + 10, [report], time.perf_counter())
+    assert got.accepted == 1 and got.advice[0]["route"] == "route-b"
+
+
+def test_an_empty_folder_of_scenarios_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from safestop.cli.main import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["serve", "--scenario", str(tmp_path)])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--scenario" in err[0] and "no scenario" in err[0], err

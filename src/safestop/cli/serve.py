@@ -28,7 +28,7 @@ __all__ = ["replay_command", "serve_command"]
 SERVE_FLAGS = {
     "shape": "--shape", "policy": "--policy", "horizon_s": "--horizon", "scenario": "--scenario",
     "gps_noise_m": "--gps-noise-m", "interval_s": "--interval-s", "drop": "--drop", "clock": "--clock",
-    "feed": "--feed", "vehicle_positions": "--vehicle-positions", "data": "--data", "epoch": "--epoch",
+    "feed": "--replay-feed", "vehicle_positions": "--vehicle-positions", "data": "--data", "epoch": "--epoch",
 }
 """The field a library error of the service names, and the flag that sets it."""
 
@@ -145,19 +145,45 @@ def _horizon(text: str | None) -> int | str | None:
     return value
 
 
+def scenario_files(scenarios: list[str], shapes: list[str]) -> tuple[list[str], list[str | None]]:
+    """Each ``--scenario`` (a folder: every ``*.toml`` in it, by name) and its shape.
+
+    A folder's scenario takes the shape beside it of the same stem (``NAME.geojson`` or
+    ``NAME.csv``), if there is one; ``--shape`` gives the shapes of the other scenarios, in order.
+    """
+    names: list[str] = []
+    found: list[str | None] = []
+    given = list(shapes)
+    for entry in scenarios:
+        path = Path(entry)
+        if path.is_dir():
+            tomls = sorted(path.glob("*.toml"))
+            if not tomls:
+                raise ConfigError(f"--scenario: the folder {entry} holds no scenario .toml file")
+            for toml in tomls:
+                beside = [toml.with_suffix(ext) for ext in (".geojson", ".csv")]
+                names.append(str(toml))
+                found.append(next((str(b) for b in beside if b.is_file()), None))
+        else:
+            names.append(entry)
+            found.append(given.pop(0) if given else None)
+    if given:
+        raise ConfigError(f"--shape: {len(shapes)} shapes, more than the scenarios given one by one")
+    return names, found
+
+
 def build_routes(scenarios: list[str], shapes: list[str], policy: str, horizon: int | str | None) -> list[Any]:
-    """One route per ``--scenario``, each with the ``--shape`` at the same place in the list (if any)."""
+    """One route per scenario (a folder: each of its scenarios), each with its shape (see scenario_files)."""
     from safestop.model.builtin import load_scenario
     from safestop.serve.engine import Route
     from safestop.serve.geometry import load_shape
 
-    if len(shapes) > len(scenarios):
-        raise ConfigError(f"--shape: {len(shapes)} shapes for {len(scenarios)} scenarios")
+    names, found = scenario_files(scenarios, shapes)
     routes = []
     with _flags():
-        for i, name in enumerate(scenarios):
+        for name, shape_spec in zip(names, found, strict=True):
             sc = load_scenario(name)
-            shape = load_shape(shapes[i], sc.route.loop_length_m) if i < len(shapes) else None
+            shape = load_shape(shape_spec, sc.route.loop_length_m) if shape_spec is not None else None
             routes.append(Route.build(sc, shape, policy, horizon))
     if len({r.name for r in routes}) != len(routes):
         raise ConfigError("--scenario: two routes have the same name; give each scenario its own `name`")
@@ -165,8 +191,9 @@ def build_routes(scenarios: list[str], shapes: list[str], policy: str, horizon: 
 
 
 def serve_command(
-    scenario: Annotated[list[str], typer.Option(help="built-in name or TOML file (a GTFS import too); repeat "
-                                                "for several routes")] = ["bellaire"],  # noqa: B006
+    scenario: Annotated[list[str], typer.Option(help="built-in name, TOML file (a GTFS import too) or a folder "
+                                                "of them (one route each); repeat for several")
+                        ] = ["bellaire"],  # noqa: B006
     shape: Annotated[list[str], typer.Option(help="route shape per --scenario: GeoJSON, CSV lat,lon, or "
                                              "FEED.zip#SHAPE_ID (default: a circle of the loop's length)")] = [],  # noqa: B006
     vehicle_positions: Annotated[str | None, typer.Option(help="GTFS-realtime VehiclePositions URL or FILE to poll")
@@ -183,8 +210,12 @@ def serve_command(
                                               "(default: now)")] = None,
     stale_s: Annotated[float, typer.Option(min=1, help="a bus whose last report is older is shown stale")] = 45.0,
     max_body_bytes: Annotated[int, typer.Option(min=1000, help="largest POST body accepted")] = 1_000_000,
-    feed_clock: Annotated[bool, typer.Option(help="take the time from the feed's header, not the wall clock "
-                                             "(replaying a recorded feed)")] = False,
+    feed_clock: Annotated[bool, typer.Option(help="the same as --clock feed")] = False,
+    clock: Annotated[str | None, typer.Option(help="wall (default): the time is the machine's; feed: the newest "
+                                              "feed header's (a recorded feed)")] = None,
+    replay_feed: Annotated[Path | None, typer.Option(help="play a recorded feed (a file or folder of "
+                                                     "FeedMessages) at its own timestamps, write the advice "
+                                                     "given to DATA/advice.ndjson, and exit")] = None,
     data: Annotated[Path | None, typer.Option(help="the only folder the service writes to (nothing without it)")
                     ] = None,
     record: Annotated[bool, typer.Option(help="append every accepted feed to DATA/vehicle-positions.ndjson")] = False,
@@ -196,9 +227,28 @@ def serve_command(
     from safestop.serve.engine import AdvisoryService
 
     check_serve_flags(host, token, data, vehicle_positions, record)
+    if clock not in (None, "wall", "feed"):
+        raise ConfigError(f"--clock must be wall or feed, got {clock!r}")
+    if replay_feed is not None:
+        if data is None:
+            raise ConfigError("--replay-feed needs --data, the folder to write the advice to")
+        if clock == "wall":
+            raise ConfigError("--replay-feed plays on the feed's clock: give --clock feed or leave --clock out")
+        if not replay_feed.exists():
+            raise ConfigError(f"--replay-feed: no such file or folder {replay_feed}")
+    feed_clock = feed_clock or clock == "feed" or replay_feed is not None
     hz = _horizon(horizon)
-    when = _epoch(epoch)
+    if replay_feed is not None and epoch is None:
+        from safestop.serve.playback import first_timestamp
+
+        with _flags():
+            when = float(math.floor(first_timestamp(replay_feed, max_body_bytes)))
+    else:
+        when = _epoch(epoch)
     routes = build_routes(scenario, shape, policy, hz)
+    if replay_feed is not None:
+        _play(routes, replay_feed, data, when, stale_s, max_body_bytes)  # type: ignore[arg-type]
+        return
     sock = _bind(host, port)
     bound = sock.getsockname()[1]
     service = AdvisoryService(routes, epoch_s=when, stale_s=stale_s, feed_clock=feed_clock)
@@ -209,6 +259,21 @@ def serve_command(
     _echo(f"serving {', '.join(r.name for r in routes)} on http://{shown}:{bound} (API: /docs, page: /)")
     config = uvicorn.Config(app, log_level="warning", access_log=False)
     uvicorn.Server(config).run(sockets=[sock])
+
+
+def _play(routes: list[Any], recording: Path, data: Path, epoch_s: float, stale_s: float, max_bytes: int) -> None:
+    """``--replay-feed``: the recording through the service on the feed's clock, the advice to DATA."""
+    from safestop.serve.engine import AdvisoryService
+    from safestop.serve.playback import play
+
+    service = AdvisoryService(routes, epoch_s=epoch_s, stale_s=stale_s, feed_clock=True)
+    with _flags():
+        summary = play(service, recording, data / "advice.ndjson", max_bytes)
+    tmp = data / ".advice-last.json.tmp"
+    tmp.write_text(json.dumps(service.snapshot(), indent=1), encoding="utf-8")
+    tmp.replace(data / "advice-last.json")
+    del summary["vehicles"]
+    _echo(json.dumps(summary))
 
 
 def replay_command(

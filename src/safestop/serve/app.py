@@ -13,6 +13,7 @@ import asyncio
 import contextlib
 import hmac
 import json
+import math
 import os
 import threading
 import time
@@ -315,9 +316,10 @@ def create_app(service: AdvisoryService, options: ServeOptions | None = None) ->
 
 async def _tick_loop(service: AdvisoryService, tick_s: float) -> None:
     while True:
-        await asyncio.sleep(tick_s - (time.time() % tick_s))
+        due = (math.floor(time.time() / tick_s) + 1) * tick_s
+        await asyncio.sleep(max(0.0, due - time.time()))
         try:
-            t_now = service.start_tick()
+            t_now = service.start_tick(lag_s=time.time() - due)  # late: the loop is behind, shed
             if t_now is not None:
                 for i in range(len(service.routes)):
                     service.tick_route(i, t_now)

@@ -126,6 +126,7 @@ class IngestResult:
     accepted: int = 0
     rejected: Counter[str] = field(default_factory=Counter)
     advice: list[dict[str, Any]] = field(default_factory=list)
+    ticked: list[dict[str, Any]] = field(default_factory=list)  # advice the feed clock's tick gave meanwhile
 
     def to_json(self) -> dict[str, Any]:
         """The response body of a POST."""
@@ -157,6 +158,10 @@ class AdvisoryService:
         self.stale_s, self.max_future_s, self.max_age_s = stale_s, max_future_s, max_age_s
         self.feed_clock = feed_clock
         self.max_vehicles = max_vehicles
+        # load shedding (live): see start_tick
+        self.shed_lag_s, self.shed_report_age_s, self.max_refresh_per_tick = 0.5, 3.0, 200
+        self.behind = False
+        self._refresh_budget: int | None = None
         self.max_feed_jump_s = max_feed_jump_s
         # the most recent unknown vehicle and trip ids, with how often and when last seen
         self.unknown: dict[str, OrderedDict[str, list[float]]] = {"vehicle": OrderedDict(), "trip": OrderedDict()}
@@ -275,12 +280,16 @@ class AdvisoryService:
         self.accepted += result.accepted
         self.m_accepted.inc(result.accepted)
         for (ri, t_s), buses in sorted(touched.items()):
+            if self.behind and now - self.epoch_s - t_s > self.shed_report_age_s:
+                self.reject("shed", len(buses))  # folded in; its decision would come too late to use
+                result.rejected["shed"] += len(buses)
+                continue
             result.advice.extend(self._advise(self.routes[ri], t_s, list(buses), now))
         if touched:
             self.m_latency.observe(time.perf_counter() - arrived)
             self.version += 1
         if self.feed_clock:
-            self.tick()
+            result.ticked = self.tick()
         self.m_tracked.set(len(self.vehicles))
         return result
 
@@ -475,29 +484,70 @@ class AdvisoryService:
             },
         }
 
-    def tick(self) -> None:
-        """Once a second of the service's clock: advice of buses not reported lately, then collect."""
+    def tick(self) -> list[dict[str, Any]]:
+        """Once a second of the service's clock: advice of buses not reported lately, then collect; that advice."""
+        given = []
         t_now = self.start_tick()
         if t_now is not None:
             for i in range(len(self.routes)):
-                self.tick_route(i, t_now)
+                given.extend(self.tick_route(i, t_now))
         self.end_tick()
+        return given
 
-    def start_tick(self) -> int | None:
-        """The second to tick, or None if this second has been ticked already."""
+    def advance_feed_clock(self, unix_s: float, max_gap_s: int = 120) -> list[dict[str, Any]]:
+        """With the feed's clock: tick every whole second up to ``unix_s`` (not included); the advice given.
+
+        A recorded feed played back gets the advice of every second between its messages, as the
+        live service would have given it; a gap over ``max_gap_s`` is jumped (its last second ticked).
+        """
+        assert self.feed_clock
+        now = self.now()
+        given: list[dict[str, Any]] = []
+        first = max(math.floor(now) + 1, math.ceil(unix_s) - max_gap_s)
+        for t in range(first, math.ceil(unix_s)):
+            self._feed_now = float(t)
+            given.extend(self.tick())
+        return given
+
+    def start_tick(self, lag_s: float = 0.0) -> int | None:
+        """The second to tick, or None if this second has been ticked already.
+
+        ``lag_s``: how late the tick started (live); over :attr:`shed_lag_s` the service is behind:
+        this tick refreshes nothing and reports already :attr:`shed_report_age_s` old get no
+        decision until it catches up (both counted as ``shed``), so falling behind makes less work.
+        """
+        self.behind = not self.feed_clock and lag_s > self.shed_lag_s
+        self._refresh_budget = self.max_refresh_per_tick if not self.feed_clock else None
         t_now = self.scenario_second(self.now())
         if self.last_tick_s is not None and t_now <= self.last_tick_s:
             return None
         self.last_tick_s = t_now
         return t_now
 
-    def tick_route(self, index: int, t_now: int) -> None:
-        """Advice from the dead-reckoned state for the route's buses whose advice is ``refresh_s`` old."""
+    def tick_route(self, index: int, t_now: int) -> list[dict[str, Any]]:
+        """Advice from the dead-reckoned state for the route's buses whose advice is ``refresh_s`` old.
+
+        Live, only buses whose last report is not stale (a stale bus keeps its last advice, shown
+        stale), the oldest advice first, at most :attr:`max_refresh_per_tick` over all routes a
+        tick and none while the service is behind; what is left is counted as ``shed``.
+        """
         route = self.routes[index]
         due = [h for h, a in route.advice.items() if a["t_s"] <= t_now - self.refresh_s]
-        if due:
-            route.advice.update({a["bus"]: a for a in self._advise(route, t_now, due, self.now())})
-            self.version += 1
+        if not self.feed_clock:
+            now = self.now()
+            due = sorted((h for h in due if now - route.advice[h]["state"]["report_timestamp"] <= self.stale_s),
+                         key=lambda h: route.advice[h]["t_s"])
+            budget = 0 if self.behind else (self._refresh_budget or 0)
+            if len(due) > budget:
+                self.reject("shed", len(due) - budget)
+                due = due[:budget]
+            self._refresh_budget = budget - len(due)
+        if not due:
+            return []
+        given = self._advise(route, t_now, due, self.now())
+        route.advice.update({a["bus"]: a for a in given})
+        self.version += 1
+        return given
 
     def end_tick(self) -> None:
         """Collect garbage (between decisions) and update the gauges."""
@@ -505,7 +555,8 @@ class AdvisoryService:
         before = self.collector.collections
         self.collector.between_ticks()
         self.m_gc.inc(self.collector.collections - before)
-        self.m_stale.set(sum(1 for a in self.all_advice() if a["stale"]))
+        self.m_stale.set(sum(1 for r in self.routes for a in r.advice.values()
+                             if now - a["state"]["report_timestamp"] > self.stale_s))
         if self.newest_report_s is not None:
             self.m_feed_age.set(max(0.0, now - self.newest_report_s))
 
@@ -551,4 +602,4 @@ class AdvisoryService:
         status = "ok" if age is not None and age <= self.stale_s else ("no reports yet" if age is None else "stale")
         return {"status": status, "feed_age_s": age, "buses_tracked": len(self.vehicles), "accepted": self.accepted,
                 "rejected": dict(self.rejected), "feed_fetch_errors": dict(self.fetch_errors),
-                "unknown": self.unknown_ids()}
+                "unknown": self.unknown_ids(), "behind": self.behind}

@@ -140,7 +140,7 @@ class Health(BaseModel):
     rejected: dict[str, int]
     feed_fetch_errors: dict[str, int]
     unknown: Unknown
-    shed: dict[str, Any] | None = None
+    behind: bool = Field(description="the last tick started late: refreshes and late reports' decisions are shed")
 
 
 FEED_MESSAGE = {
