@@ -19,7 +19,14 @@ Then (unless ``--no-ramp``) the fleet grows in short stages until the deadline o
 which gives the largest fleet this machine serves within the deadline. Everything is bounded: the
 run stops by itself after ``--minutes`` and the ramp after ``--max-fleet`` or ``--max-stages``.
 
-Run: ``python benchmarks/bench_serve.py [--minutes 10] [--buses 200] [--routes 10] [--stage-s 30]``.
+With ``--fleets 1000,2000`` each fleet size instead runs ``--runs`` stages of ``--stage-s`` seconds
+(routes of ``--per-route`` buses), the median run's figures reported with the load average before and
+after; ``--peer-src DIR`` measures another checkout's service (its ``src``) the same way, side by side.
+``decisions_per_report`` is the service's controller decisions over the reports it accepted: 1 when
+the cost grows with the reports received, not with the fleet.
+
+Run: ``python benchmarks/bench_serve.py [--minutes 10] [--buses 200] [--routes 10] [--stage-s 30]``, or
+``python benchmarks/bench_serve.py --fleets 1000,2000 --stage-s 30 --runs 3``.
 """
 
 from __future__ import annotations
@@ -168,6 +175,7 @@ async def drive(url: str, fleet: Fleet, n_buses: int, seconds: float, pid: int, 
         "p99_ms": float(np.percentile(lat, 99)) if lat.size else math.nan,
         "max_ms": float(lat.max()) if lat.size else math.nan,
         "server_p99_ms": _server_p99_ms(metrics),
+        "decisions_per_report": _decisions(metrics) / max(1, int(health["accepted"])),
         "rss_first_minute_mb": float(np.mean(first)), "rss_last_minute_mb": float(np.mean(last)),
         "rss_samples_mb": [round(m, 1) for _, m in rss],
     }
@@ -189,8 +197,9 @@ def _server_p99_ms(metrics: str) -> float:
     return math.nan
 
 
-def run_stage(scenarios: list[Scenario], n_buses: int, seconds: float, folder: Path, group: int) -> dict[str, object]:
-    """Start the service, drive ``n_buses`` of the fleet for ``seconds``, stop the service."""
+def run_stage(scenarios: list[Scenario], n_buses: int, seconds: float, folder: Path, group: int,
+              src: str | None = None) -> dict[str, object]:
+    """Start the service (``src``: another checkout's), drive ``n_buses`` of the fleet for ``seconds``, stop it."""
     port = _free_port()
     epoch = math.floor(time.time()) - 1200  # every bus in service (the longest start is one round trip)
     files = []
@@ -202,7 +211,10 @@ def run_stage(scenarios: list[Scenario], n_buses: int, seconds: float, folder: P
            "--horizon", "5", *[a for f in files for a in ("--scenario", str(f))]]
     # the service's log goes to a file: a pipe nobody reads would block the service once full
     log = open(folder / "serve.log", "w", encoding="utf-8")  # noqa: SIM115 - closed in finally
-    server = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True)
+    env = dict(os.environ)
+    if src is not None:
+        env["PYTHONPATH"] = src
+    server = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True, env=env)
     try:
         url = f"http://127.0.0.1:{port}"
         deadline = time.time() + 120
@@ -240,6 +252,40 @@ def passes(r: dict[str, object]) -> bool:
             and r["service_accepted"] == r["sent"])
 
 
+def _decisions(metrics: str) -> float:
+    for line in metrics.splitlines():
+        if line.startswith("safestop_decision_seconds_count"):
+            return float(line.rsplit(" ", 1)[1])
+    return math.nan
+
+
+def fleet_runs(sizes: list[int], per_route: int, stage_s: float, runs: int, folder: Path, group: int,
+               src: str | None, label: str) -> list[dict[str, object]]:
+    """``runs`` stages of ``stage_s`` at each fleet size; the median run's figures and every run's p99."""
+    out = []
+    for n in sizes:
+        routes = math.ceil(n / per_route)
+        got = []
+        for _ in range(runs):
+            load_before = os.getloadavg()
+            r = run_stage(route_scenarios(routes, per_route), n, stage_s, folder, group, src)
+            r["load_average_before"], r["load_average_after"] = load_before, os.getloadavg()
+            got.append(r)
+        got.sort(key=lambda r: float(r["p99_ms"]))  # type: ignore[arg-type]
+        med = got[len(got) // 2]
+        row = {"service": label, "buses": n, "routes": routes, "runs": runs, "stage_s": stage_s,
+               "p99_ms_median": med["p99_ms"], "p99_ms_runs": [round(float(r["p99_ms"]), 1) for r in got],  # type: ignore[arg-type]
+               "p50_ms": med["p50_ms"], "max_ms": med["max_ms"], "server_p99_ms": med["server_p99_ms"],
+               "sent": med["sent"], "answered": med["answered"], "service_accepted": med["service_accepted"],
+               "lost": int(med["sent"]) - int(med["service_accepted"]),  # type: ignore[call-overload]
+               "failures": med["failures"], "decisions_per_report": med["decisions_per_report"],
+               "meets_deadline": all(passes(r) for r in got),
+               "load_average_before": med["load_average_before"], "load_average_after": med["load_average_after"]}
+        print(json.dumps({"fleet": row}), flush=True)
+        out.append(row)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=10.0)
@@ -247,16 +293,38 @@ def main() -> None:
     parser.add_argument("--routes", type=int, default=10)
     parser.add_argument("--stage-s", type=float, default=30.0, help="length of each ramp stage")
     parser.add_argument("--step", type=int, default=100, help="buses added per ramp stage")
-    parser.add_argument("--max-fleet", type=int, default=1500)
-    parser.add_argument("--max-stages", type=int, default=15)
+    parser.add_argument("--max-fleet", type=int, default=2500)
+    parser.add_argument("--max-stages", type=int, default=25)
     parser.add_argument("--no-ramp", action="store_true")
     parser.add_argument("--no-main", action="store_true", help="only the ramp")
+    parser.add_argument("--fleets", default="",
+                        help="fleet sizes to measure (e.g. 1000,2000), each --runs stages of --stage-s, routes of "
+                             "--per-route buses; the median run reported (instead of the main run and the ramp)")
+    parser.add_argument("--per-route", type=int, default=20)
+    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--peer-src", default=None,
+                        help="also measure the service of another checkout (its src folder), side by side")
     parser.add_argument("--per-bus", action="store_true",
                         help="every bus posts its own FeedMessage (default: one a route a second, as an AVL feed)")
     args = parser.parse_args()
     print(f"cpu count {os.cpu_count()}, load average {os.getloadavg()}", flush=True)
     with tempfile.TemporaryDirectory(prefix="bench-serve-") as tmp:
         folder = Path(tmp)
+        if args.fleets:
+            sizes = [int(x) for x in args.fleets.split(",")]
+            if any(not 1 <= n <= args.max_fleet for n in sizes):
+                parser.error(f"--fleets: each size from 1 to --max-fleet {args.max_fleet}")
+            group = 1 if args.per_bus else args.per_route
+            rows = fleet_runs(sizes, args.per_route, args.stage_s, args.runs, folder, group, None, "this")
+            if args.peer_src:
+                peer = fleet_runs(sizes, args.per_route, args.stage_s, args.runs, folder, group, args.peer_src, "peer")
+                for mine, theirs in zip(rows, peer, strict=True):
+                    print(json.dumps({"ratio": {"buses": mine["buses"], "p99_peer_over_this": round(
+                        float(theirs["p99_ms_median"]) / float(mine["p99_ms_median"]), 2)}}), flush=True)  # type: ignore[arg-type]
+            within = [int(r["buses"]) for r in rows if r["meets_deadline"]]  # type: ignore[call-overload]
+            print(json.dumps({"largest_measured_fleet_within_deadline": max(within) if within else None,
+                              "load_average_after": os.getloadavg()}), flush=True)
+            return
         if not args.no_main:
             per_route = math.ceil(args.buses / args.routes)
             result = run_stage(route_scenarios(args.routes, per_route), args.buses, args.minutes * 60, folder,

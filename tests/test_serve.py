@@ -400,7 +400,7 @@ def test_the_serve_command_starts_serves_and_guards_writes(tmp_path: Path) -> No
                         headers={"Authorization": "Bearer t0ken"})
         assert ok.status_code == 200 and ok.json()["accepted"] == 0
         assert "safestop advisory service" in httpx.get(url + "/openapi.json").text
-        assert "<svg" not in httpx.get(url + "/").text and "live speed advice" in httpx.get(url + "/").text
+        assert "<svg" not in httpx.get(url + "/").text and "safestop: dispatcher" in httpx.get(url + "/").text
     finally:
         proc.terminate()
         proc.wait(timeout=20)

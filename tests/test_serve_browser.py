@@ -123,3 +123,55 @@ def test_docs_renders_the_openapi_description_and_lists_the_operations() -> None
     assert {("POST", "/v1/vehicle-positions"), ("POST", "/v1/stop-counts"), ("GET", "/v1/advice"),
             ("GET", "/v1/advice/{vehicle_id}"), ("GET", "/v1/advice/stream"), ("GET", "/healthz"),
             ("GET", "/metrics")} <= set(listed), (listed, dom.stderr[-2000:])
+
+
+def test_dispatcher_page_shows_the_shape_headways_bunching_and_the_last_hour() -> None:
+    """Two routes; the page opened on the second: its shape, its buses' headways, the bunched pair, the diagram.
+
+    Half an hour of reports (every 10 s, on the feed's clock) on route-b, bus 1 running 40 m behind
+    bus 0; the page's screenshot is kept in test-artifacts (and copied to docs/figures by hand).
+    """
+    from test_serve_board import _route, report
+
+    browser = chromium_or_skip()
+    a, b = _route("route-a"), _route("route-b")
+    service = AdvisoryService([a, b], epoch_s=REPLAY_EPOCH_S, feed_clock=True)
+    tt = b.model.timetable
+    for t in range(1200, 3000, 10):
+        pos = {h: tt.desired_position(h, t) for h in range(4)}
+        pos[1] = pos[0] - 40.0
+        service.ingest(REPLAY_EPOCH_S + t, [report(b, h, t, p) for h, p in pos.items()], 0.0)
+    lat, lon = a.estimator.shape.point_at(50.0)
+    marked = VehicleReport(MARKUP, a.estimator.trip_ids[0], None, REPLAY_EPOCH_S + 2990, lat, lon, None, 5.0)
+    service.ingest(REPLAY_EPOCH_S + 2990, [marked], 0.0)
+    ARTIFACTS.mkdir(exist_ok=True)
+    shot = ARTIFACTS / "serve-dispatcher.png"
+    shot.unlink(missing_ok=True)
+    with running_server(create_app(service)) as url:
+        with tempfile.TemporaryDirectory(prefix="chromium-profile-") as profile:
+            dom = _run(browser, Path(profile), "--virtual-time-budget=3000", "--dump-dom", f"{url}/?route=route-b")
+        with tempfile.TemporaryDirectory(prefix="chromium-profile-") as profile:
+            _run(browser, Path(profile), f"--screenshot={shot}", "--window-size=1120,1000",
+                 "--virtual-time-budget=3000", f"{url}/?route=route-b")
+    out = dom.stdout
+    body = re.search(r"<body([^>]*)>", out)
+    assert body, f"no page; chromium said: {dom.stderr[-2000:]}"
+    attrs = dict(re.findall(r'data-([a-z-]+)="([^"]*)"', body.group(1)))
+    assert attrs["route"] == "route-b" and attrs["routes"] == "2" and int(attrs["updates"]) >= 1, attrs
+    assert attrs["bunched"] == "2", attrs  # buses 0 and 1
+    assert re.findall(r'<option value="(route-[ab])"', out) == ["route-a", "route-b"]
+    # the shape drawn from its lat/lon: one point a vertex of the (thinned) shape
+    points = re.search(r'<polyline points="([^"]+)" class="shape"', out)
+    assert points and len(points.group(1).split()) == len(b.estimator.shape.lat)
+    assert out.count('class="stop"') == 4
+    for h in range(4):
+        assert re.search(rf'<circle[^>]*class="bus[^"]*"[^>]*data-vehicle="route-b-v{h}"', out)
+    assert len(re.findall(r'<circle[^>]*class="bus[^"]*bunched"', out)) == 2
+    assert re.search(r'<tr class="bunched" data-vehicle="route-b-v1">', out)
+    assert not re.search(r'<tr class="bunched" data-vehicle="route-b-v3">', out)
+    assert "route-a-" not in out and "&lt;img" not in out  # only the chosen route's buses
+    # the time-space diagram: a line per bus and pass of the loop over the last half hour
+    lines = re.findall(r'<polyline points="[^"]+" class="trail" data-vehicle="(route-b-v\d)"', out)
+    assert set(lines) == {f"route-b-v{h}" for h in range(4)} and len(lines) >= 4 * 2
+    assert "under 50% of it" in out
+    assert shot.is_file() and shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

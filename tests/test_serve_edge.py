@@ -155,6 +155,36 @@ def test_a_message_of_more_vehicles_than_the_limit_is_refused_whole(route: Route
         _healthy(client)
 
 
+def test_a_message_of_10000_vehicles_on_known_trips_is_refused_at_once(route: Route) -> None:
+    """The issue's 624 KB message: refused whole before any report is folded, and the service answers."""
+    service = _service(route)
+    reports = [_good(service, 100, i % 4, vehicle=f"fleet-{i}") for i in range(10_000)]
+    body = encode_feed(reports, EPOCH + 100)
+    assert len(body) > 500_000
+    with TestClient(create_app(service), base_url=BASE) as client:
+        started = time.monotonic()
+        resp = client.post("/v1/vehicle-positions", content=body, headers=PB)
+        assert resp.status_code == 413 and "10000 vehicles" in resp.json()["detail"]
+        assert time.monotonic() - started < 5.0
+        assert service.accepted == 0 and _counted(client, "too_many_vehicles") == 1.0
+        assert _healthy(client)["rejected"] == {"too_many_vehicles": 1}
+
+
+def test_5000_vehicles_on_the_trips_of_4_buses_are_decided_once_per_bus(route: Route) -> None:
+    """Under the cap, many vehicles claiming the same blocks cost one decision per bus, not per report."""
+    service = _service(route)
+    reports = [_good(service, 100, i % 4, vehicle=f"fleet-{i}") for i in range(5000)]
+    with TestClient(create_app(service), base_url=BASE) as client:
+        resp = client.post("/v1/vehicle-positions", content=encode_feed(reports, EPOCH + 100), headers=PB)
+        assert resp.status_code == 200, resp.text
+        got = resp.json()
+        assert got["accepted"] + sum(got["rejected"].values()) == 5000
+        assert len(got["advice"]) == len({a["bus"] for a in got["advice"]}) <= 4
+        decisions = [m for m in service.registry.collect() if m.name == "safestop_decision_seconds"][0]
+        assert [s.value for s in decisions.samples if s.name.endswith("_count")][0] <= 4
+        _healthy(client)
+
+
 @pytest.mark.parametrize(("timestamp", "reason"), [
     ("Infinity", "bad_timestamp"), ("NaN", "bad_timestamp"), ('"soon"', "bad_timestamp"),
     (str(EPOCH + 100 + 365 * 86400), "future_timestamp"), (str((EPOCH + 100) * 1000), "timestamp_not_seconds"),
@@ -194,6 +224,22 @@ def test_onboard_counts_of_unknown_vehicles_are_kept_up_to_a_limit(route: Route)
         assert accepted == MAX_PENDING_IDS
         assert sum(len(r.estimator.pending_onboard) for r in service.routes) == MAX_PENDING_IDS
         assert _counted(client, "too_many_ids") == sent - MAX_PENDING_IDS
+        _healthy(client)
+
+
+def test_counts_for_200000_unknown_vehicle_ids_are_not_stored_without_limit(route: Route) -> None:
+    """The issue's 200,000 ids, 5,000 a post: the first MAX_PENDING_IDS kept, every other one counted."""
+    service = _service(route)
+    with TestClient(create_app(service), base_url=BASE) as client:
+        statuses = []
+        for start in range(0, 200_000, 5000):
+            vehicles = [{"vehicle_id": f"g{start + i}", "onboard": 1} for i in range(5000)]
+            resp = client.post("/v1/stop-counts", json={"timestamp": EPOCH, "vehicles": vehicles})
+            statuses.append(resp.status_code)
+        assert statuses[:2] == [200, 200] and set(statuses[2:]) == {422}
+        assert "too_many_ids" in resp.json()["detail"]
+        assert sum(len(r.estimator.pending_onboard) for r in service.routes) == MAX_PENDING_IDS
+        assert _counted(client, "too_many_ids") == 200_000 - MAX_PENDING_IDS
         _healthy(client)
 
 

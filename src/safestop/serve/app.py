@@ -30,9 +30,10 @@ from fastapi.responses import HTMLResponse, JSONResponse, Response, StreamingRes
 from fastapi.staticfiles import StaticFiles
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
+from safestop.serve.board import board
 from safestop.serve.engine import AdvisoryService
 from safestop.serve.feed import DEFAULT_MAX_BODY_BYTES, FeedDecodeError
-from safestop.serve.schema import FEED_MESSAGE, Advice, Health, Ingest, Snapshot, request_schemas
+from safestop.serve.schema import FEED_MESSAGE, Advice, Board, Health, Ingest, RouteSummary, Snapshot, request_schemas
 
 __all__ = ["FeedSource", "ServeOptions", "create_app", "running_server"]
 
@@ -292,6 +293,18 @@ def create_app(service: AdvisoryService, options: ServeOptions | None = None) ->
                 await asyncio.sleep(max(0.05, interval_s))
 
         return StreamingResponse(events(), media_type="text/event-stream", headers={"Cache-Control": "no-store"})
+
+    @app.get("/v1/routes", summary="The routes served, for the page's list", response_model=list[RouteSummary])
+    async def routes() -> JSONResponse:
+        return JSONResponse(service.route_list())
+
+    @app.get("/v1/routes/{route}/board", summary="One route as the dispatcher's page shows it: shape, headways, "
+             "lateness, bunching, the last hour's positions, advice", response_model=Board)
+    async def route_board(route: str) -> JSONResponse:
+        index = service.route_index(route)
+        if index is None:
+            raise HTTPException(404, f"no route {route[:100]!r}")
+        return JSONResponse(board(service, index))
 
     @app.get("/v1/advice/{vehicle_id}", summary="One vehicle's advice", response_model=Advice)
     async def advice_one(vehicle_id: str) -> JSONResponse:

@@ -35,6 +35,7 @@ from safestop.serve.adapter import (
     plant_state,
     record_history,
 )
+from safestop.serve.board import Trail
 from safestop.serve.estimate import Rejected, RouteEstimator, Track
 from safestop.serve.feed import (
     DEFAULT_MAX_VEHICLES,
@@ -105,6 +106,10 @@ class Route:
     policy: Policy
     estimator: RouteEstimator
     advice: dict[int, dict[str, Any]] = field(default_factory=dict)
+    trail: Trail = field(init=False)  # the last hour's reported positions (the page's time-space diagram)
+
+    def __post_init__(self) -> None:
+        self.trail = Trail(self.model.n_buses)
 
     @classmethod
     def build(cls, scenario: Scenario, shape: RouteShape | None, policy: str, horizon_s: int | str | None) -> Route:
@@ -276,6 +281,8 @@ class AdvisoryService:
                     self._note_unknown(rep, exc.reason)
                 continue
             result.accepted += 1
+            route = self.routes[ri]
+            route.trail.add(bus, t_s, route.estimator.tracks[bus].position_m % route.model.loop_m)
             touched.setdefault((ri, t_s), {})[bus] = None
         self.accepted += result.accepted
         self.m_accepted.inc(result.accepted)
@@ -560,11 +567,11 @@ class AdvisoryService:
         if self.newest_report_s is not None:
             self.m_feed_age.set(max(0.0, now - self.newest_report_s))
 
-    def all_advice(self) -> list[dict[str, Any]]:
-        """Every bus's latest advice, with its age and whether its last report is stale."""
+    def all_advice(self, route_index: int | None = None) -> list[dict[str, Any]]:
+        """Every bus's latest advice (of one route), with its age and whether its last report is stale."""
         now = self.now()
         out = []
-        for route in self.routes:
+        for route in self.routes if route_index is None else [self.routes[route_index]]:
             for h in sorted(route.advice):
                 a = dict(route.advice[h])
                 a["age_s"] = max(0.0, now - a["computed_at"])
@@ -578,8 +585,18 @@ class AdvisoryService:
         where = self.vehicles.get(vehicle_id)
         if where is None:
             return None
-        return next((a for a in self.all_advice() if a["vehicle_id"] == vehicle_id and a["route"] ==
-                     self.routes[where[0]].name), None)
+        return next((a for a in self.all_advice(where[0]) if a["vehicle_id"] == vehicle_id), None)
+
+    def route_list(self) -> list[dict[str, Any]]:
+        """The routes served: name, buses scheduled, buses with advice and how many of them are stale."""
+        now = self.now()
+        return [{"route": r.name, "buses": r.model.n_buses, "tracked": len(r.advice),
+                 "stale": sum(1 for a in r.advice.values() if now - a["state"]["report_timestamp"] > self.stale_s)}
+                for r in self.routes]
+
+    def route_index(self, name: str) -> int | None:
+        """The index of the route named ``name``, or None."""
+        return self._route_names.get(name)
 
     def snapshot(self) -> dict[str, Any]:
         """Everything a display shows: the time, every bus's advice, every stop's expected queue, the routes."""

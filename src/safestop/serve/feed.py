@@ -221,7 +221,7 @@ def encode_feed(reports: list[VehicleReport], header_timestamp_s: int, *, as_jso
         if r.stop_id is not None:
             vp.stop_id = r.stop_id
         if r.status is not None:
-            vp.current_status = _STATUS_CODES[r.status]  # type: ignore[assignment]
+            vp.current_status = _STATUS_CODES[r.status]
     if as_json:
         return json.dumps(json_format.MessageToDict(msg), separators=(",", ":")).encode()
-    return msg.SerializeToString()
+    return bytes(msg.SerializeToString())

@@ -15,6 +15,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -105,12 +106,12 @@ class RouteShape:
             d = xy[1:] - xy[:-1]
             cached = (xy[:-1], d, np.maximum((d * d).sum(axis=1), 1e-12), np.diff(self.along_m))
             object.__setattr__(self, "_segments_cache", cached)
-        return cached  # type: ignore[no-any-return]
+        return cast("tuple[Floats, Floats, Floats, Floats]", cached)
 
     def _gap(self, a: Floats | float, b: float) -> Floats:
         """Distance along the loop between positions, either way round."""
         half = self.loop_m / 2
-        return np.abs((np.asarray(a) - b + half) % self.loop_m - half)
+        return np.asarray(np.abs((np.asarray(a) - b + half) % self.loop_m - half), dtype=np.float64)
 
 
 def _xy(lat: Floats, lon: Floats, lat0: float, lon0: float) -> Floats:

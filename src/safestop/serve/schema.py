@@ -11,7 +11,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, Field
 from pydantic.json_schema import models_json_schema
 
-__all__ = ["Advice", "Health", "Ingest", "Snapshot", "StopCounts", "request_schemas"]
+__all__ = ["Advice", "Board", "Health", "Ingest", "RouteSummary", "Snapshot", "StopCounts", "request_schemas"]
 
 
 class StopCount(BaseModel):
@@ -141,6 +141,77 @@ class Health(BaseModel):
     feed_fetch_errors: dict[str, int]
     unknown: Unknown
     behind: bool = Field(description="the last tick started late: refreshes and late reports' decisions are shed")
+
+
+class RouteSummary(BaseModel):
+    """A route in the page's list."""
+
+    route: str
+    buses: int = Field(description="buses the timetable runs")
+    tracked: int = Field(description="buses with advice")
+    stale: int = Field(description="of those, buses whose last report is stale")
+
+
+class BoardBus(Advice):
+    """A bus on the dispatcher's board: its advice, where it is, its headways and lateness."""
+
+    lat: float
+    lon: float
+    headway_ahead_s: float | None = Field(description="to the bus in service ahead, at the route's scheduled pace; "
+                                                      "None if this bus is not in service")
+    headway_behind_s: float | None
+    late_s: float = Field(description="seconds behind the timetable (negative: ahead)")
+    bunched: bool = Field(description="a headway under bunching_share of the scheduled headway")
+
+
+class BoardStop(StopQueue):
+    """A stop on the board, placed on the shape."""
+
+    lat: float
+    lon: float
+
+
+class Shape(BaseModel):
+    """The route's shape, thinned."""
+
+    lat: list[float]
+    lon: list[float]
+
+
+class Track(BaseModel):
+    """One bus's samples of ``[scenario second, position along the route (m)]``, oldest first."""
+
+    bus: int
+    vehicle_id: str
+    points: list[list[float]]
+
+
+class History(BaseModel):
+    """The time-space diagram's data: the last hour."""
+
+    from_t_s: int
+    step_s: int
+    buses: list[Track]
+
+
+class Board(BaseModel):
+    """One route as the dispatcher's page shows it."""
+
+    route: str
+    now: float
+    t_s: int
+    loop_length_m: float
+    buses_scheduled: int
+    scheduled_headway_s: float
+    bunching_share: float
+    stale_after_s: float
+    shape: Shape
+    stops: list[BoardStop]
+    vehicles: list[BoardBus]
+    history: History
+    accepted: int
+    rejected: dict[str, int]
+    unknown: Unknown
 
 
 FEED_MESSAGE = {
