@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import httpx
+import numpy as np
 import pytest
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
@@ -104,6 +105,23 @@ def test_shape_projection_round_trips_and_measures_the_offset() -> None:
     lat, lon = _outward(600.0, 150.0, 2400.0)
     _, off = shape.project(lat, lon)
     assert 145 < off < 155
+
+
+_TWICE = RouteShape.from_points(  # out on one side of a street and back on the other: the same street twice
+    [29.70 + 0.02 * i / 49 for i in range(50)] + [29.72 - 0.02 * i / 49 for i in range(50)],
+    [-95.45] * 50 + [-95.4502] * 50, 4500.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.floats(0, 4499), st.floats(-3e-4, 3e-4), st.floats(-3e-4, 3e-4), st.floats(0, 4499)),
+                min_size=1, max_size=30), st.booleans())
+def test_a_message_projected_at_once_is_each_report_projected_alone(
+        points: list[tuple[float, float, float, float]], twice: bool) -> None:
+    """The batch projection a message's reports share gives every report the very bits it would get alone."""
+    shape = _TWICE if twice else RouteShape.circle(4500.0)
+    fixes = [(shape.point_at(s)[0] + dlat, shape.point_at(s)[1] + dlon, near) for s, dlat, dlon, near in points]
+    batch = shape.project_many(*(np.array(c) for c in zip(*fixes, strict=True)))
+    assert batch == [shape.project(lat, lon, near_m=near) for lat, lon, near in fixes]
 
 
 def test_advice_for_a_reported_bus_comes_from_the_controller(route: Route) -> None:

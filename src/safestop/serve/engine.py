@@ -271,6 +271,7 @@ class AdvisoryService:
             self.reject("duplicate_in_message", repeated)
             result.rejected["duplicate_in_message"] += repeated
         touched: dict[tuple[int, int], dict[int, None]] = {}  # a bus decided once per message
+        projected = self._project_ahead(list(latest.values()), header_ts, now) if len(latest) > 1 else []
         for rep in latest.values():
             try:
                 ri, bus, t_s = self._fold(rep, header_ts, now)
@@ -284,6 +285,8 @@ class AdvisoryService:
             route = self.routes[ri]
             route.trail.add(bus, t_s, route.estimator.tracks[bus].position_m % route.model.loop_m)
             touched.setdefault((ri, t_s), {})[bus] = None
+        for ri in projected:
+            self.routes[ri].estimator.projected.clear()
         self.accepted += result.accepted
         self.m_accepted.inc(result.accepted)
         for (ri, t_s), buses in sorted(touched.items()):
@@ -300,7 +303,9 @@ class AdvisoryService:
         self.m_tracked.set(len(self.vehicles))
         return result
 
-    def _fold(self, rep: VehicleReport, header_ts: float | None, now: float) -> tuple[int, int, int]:
+    def _locate(self, rep: VehicleReport, header_ts: float | None, now: float
+                ) -> tuple[float, int, int, int, str | None, int]:
+        """(timestamp, route index, bus, ordinal, trip id, scenario second) of a report, or Rejected."""
         ts = rep.timestamp_s if rep.timestamp_s is not None else (header_ts if header_ts is not None else now)
         if ts > now + self.max_future_s:
             raise Rejected("future_timestamp")
@@ -311,7 +316,30 @@ class AdvisoryService:
         where = self.vehicles.get(rep.vehicle_id)
         known = {rep.vehicle_id: where[1]} if where is not None and where[0] == ri else {}
         bus, ordinal, trip_id = est.resolve(rep, known)
-        t_s = self.scenario_second(ts)
+        return ts, ri, bus, ordinal, trip_id, self.scenario_second(ts)
+
+    def _project_ahead(self, reports: list[VehicleReport], header_ts: float | None, now: float) -> list[int]:
+        """Project a message's GPS fixes onto their routes' shapes in one pass a route; the routes touched.
+
+        Only a cache: each report is still folded in order, and takes its projection from here
+        when it is the one it would have computed (same fix, same predicted position).
+        """
+        fixes: dict[int, list[tuple[float, float, int, int]]] = {}
+        for rep in reports:
+            if rep.odometer_m is not None or rep.latitude is None or rep.longitude is None:
+                continue
+            try:
+                _, ri, bus, _, _, t_s = self._locate(rep, header_ts, now)
+            except Rejected:
+                continue
+            fixes.setdefault(ri, []).append((rep.latitude, rep.longitude, bus, t_s))
+        for ri, batch in fixes.items():
+            self.routes[ri].estimator.project_ahead(batch)
+        return list(fixes)
+
+    def _fold(self, rep: VehicleReport, header_ts: float | None, now: float) -> tuple[int, int, int]:
+        ts, ri, bus, ordinal, trip_id, t_s = self._locate(rep, header_ts, now)
+        est = self.routes[ri].estimator
         track = est.update(rep, t_s, ts, bus, ordinal, trip_id)
         before = self._block_vehicle.get((ri, bus))
         if before is not None and before != rep.vehicle_id:

@@ -27,6 +27,8 @@ import bisect
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from safestop.model import rules
 from safestop.model.plant import PlantModel
 from safestop.serve.adapter import DWELL, MOVE, expected_alighting_share
@@ -100,6 +102,9 @@ class RouteEstimator:
     trip_ids: list[str]
     tracks: dict[int, Track] = field(default_factory=dict)
     pending_onboard: dict[str, tuple[int, int]] = field(default_factory=dict)
+    # GPS fixes projected onto the shape ahead of their reports, all of a message's at once: (lat, lon,
+    # predicted loop position) -> (loop position, offset); what :meth:`update` finds here it takes
+    projected: dict[tuple[float, float, float], tuple[float, float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         m = self.model
@@ -166,6 +171,23 @@ class RouteEstimator:
         step = level * self.model.lam * self.factor_mps
         return min(pos + (t_s - t0) * step, self.zone_start(track.leg))
 
+    def predicted(self, bus: int, t_s: int) -> float:
+        """Where a report of ``bus`` at ``t_s`` is expected: dead reckoned from its track, else its schedule."""
+        prev = self.tracks.get(bus)
+        return self.predict(prev, t_s) if prev is not None else self.model.desired_position(bus, t_s)
+
+    def project_ahead(self, fixes: list[tuple[float, float, int, int]]) -> None:
+        """Project the GPS fixes ``(lat, lon, bus, t_s)`` of a message in one pass (see :attr:`projected`)."""
+        if not fixes:
+            return
+        loop = self.model.loop_m
+        near = [self.predicted(bus, t_s) % loop for _, _, bus, t_s in fixes]
+        lat = np.array([f[0] for f in fixes])
+        lon = np.array([f[1] for f in fixes])
+        for (la, lo, _, _), n, got in zip(fixes, near, self.shape.project_many(lat, lon, np.array(near)),
+                                          strict=True):
+            self.projected[(la, lo, n)] = got
+
     def advised(self, track: Track, t_s: int, position_m: float, level: int) -> None:
         """The bus was advised ``level`` at ``t_s`` from ``position_m``: dead reckoning follows the advice."""
         if track.mode == DWELL or level < 1:
@@ -186,7 +208,7 @@ class RouteEstimator:
         if prev is not None and t_s < prev.t_s:
             raise Rejected("out_of_order")  # another vehicle reported this block later already
         lo, hi = ordinal * s, (ordinal + 1) * s  # the legs of this trip
-        pred = self.predict(prev, t_s) if prev is not None else m.desired_position(bus, t_s)
+        pred = self.predicted(bus, t_s)
         offset = 0.0
         raw = math.nan
         seq_leg = self.sequence_leg(ordinal, report.stop_sequence) if report.stop_sequence is not None else None
@@ -195,7 +217,9 @@ class RouteEstimator:
                 raise Rejected("bad_odometer")  # a loop or more off the trip it reports: not clamped onto it
             pos, source = report.odometer_m, "odometer"
         elif report.latitude is not None and report.longitude is not None:
-            x, offset = self.shape.project(report.latitude, report.longitude, near_m=pred % loop)
+            got = self.projected.pop((report.latitude, report.longitude, pred % loop), None)
+            x, offset = got if got is not None else self.shape.project(report.latitude, report.longitude,
+                                                                        near_m=pred % loop)
             if offset > MAX_OFF_ROUTE_M:
                 raise Rejected("off_route")
             base = ordinal * loop + x

@@ -79,36 +79,81 @@ class RouteShape:
 
         A loop may pass the same street twice; with ``near_m`` (a predicted loop position) the
         projection takes, among the segments within 30 m of the nearest, the one closest to it.
+        (Every report is projected: the arithmetic is ``_xy``'s and the segments' in the same
+        order, on ufuncs only, so the result is the same to the bit as the array form.)
         """
-        a, d, len2, seg_along = self._segments()
-        q = _xy(np.asarray([lat]), np.asarray([lon]), float(self.lat[0]), float(self.lon[0]))[0]
-        rel = q - a
-        t = np.clip((rel[:, 0] * d[:, 0] + rel[:, 1] * d[:, 1]) / len2, 0.0, 1.0)
-        dist = np.hypot(rel[:, 0] - t * d[:, 0], rel[:, 1] - t * d[:, 1])
-        along = self.along_m[:-1] + t * seg_along
-        best = int(np.argmin(dist))
+        ax, ay, dx, dy, len2, seg_along, k = self._segments()
+        qx = k * math.radians(lon - float(self.lon[0]))
+        qy = EARTH_RADIUS_M * math.radians(lat - float(self.lat[0]))
+        rx, ry = qx - ax, qy - ay
+        t = np.minimum(np.maximum((rx * dx + ry * dy) / len2, 0.0), 1.0)
+        dist = np.hypot(rx - t * dx, ry - t * dy)
+        best = int(dist.argmin())
         if near_m is not None:
             # another pass of the same street: a segment about as near, but far along the loop from the nearest
             close = np.flatnonzero(dist <= dist[best] + 30.0)
-            far = close[self._gap(along[close], along[best]) > 60.0]
-            if far.size:
-                alt = int(far[int(np.argmin(dist[far]))])
-                if self._gap(along[alt], near_m) < self._gap(along[best], near_m):
-                    best = alt
-        return float(along[best] % self.loop_m), float(dist[best])
+            if close.size > 1:
+                along = self.along_m[:-1][close] + t[close] * seg_along[close]
+                at_best = float(self.along_m[best] + t[best] * seg_along[best])
+                far = self._gap(along, at_best) > 60.0
+                if far.any():
+                    idx = close[far]
+                    alt = int(idx[int(dist[idx].argmin())])
+                    at_alt = float(self.along_m[alt] + t[alt] * seg_along[alt])
+                    if self._gap(at_alt, near_m) < self._gap(at_best, near_m):
+                        best = alt
+        return float((self.along_m[best] + t[best] * seg_along[best]) % self.loop_m), float(dist[best])
 
+    def project_many(self, lat: Floats, lon: Floats, near_m: Floats) -> list[tuple[float, float]]:
+        """:meth:`project` of many points at once (one array pass for a message's reports), the same to the bit."""
+        ax, ay, dx, dy, len2, seg_along, k = self._segments()
+        lat, lon, near_m = np.asarray(lat, float), np.asarray(lon, float), np.asarray(near_m, float)
+        lon0, lat0 = float(self.lon[0]), float(self.lat[0])
+        qx = np.array([k * math.radians(float(x) - lon0) for x in lon])[:, None]
+        qy = np.array([EARTH_RADIUS_M * math.radians(float(y) - lat0) for y in lat])[:, None]
+        rx, ry = qx - ax, qy - ay
+        t = np.minimum(np.maximum((rx * dx + ry * dy) / len2, 0.0), 1.0)
+        dist = np.hypot(rx - t * dx, ry - t * dy)
+        rows = np.arange(len(lat))
+        best = dist.argmin(axis=1)
+        base = self.along_m[:-1]
 
-    def _segments(self) -> tuple[Floats, Floats, Floats, Floats]:
-        """Segment starts and vectors in metres around the first vertex (computed once: every report uses them)."""
+        def along(r: NDArray[np.intp], c: NDArray[np.intp]) -> Floats:
+            return np.asarray(base[c] + t[r, c] * seg_along[c], dtype=np.float64)
+
+        at_best = along(rows, best)
+        d_best = dist[rows, best]
+        chosen = best.copy()
+        cr, cc = np.nonzero(dist <= (d_best + 30.0)[:, None])  # segments about as near as the nearest
+        far = self._gap(along(cr, cc), at_best[cr]) > 60.0  # ... but elsewhere along the loop
+        fr, fc = cr[far], cc[far]
+        for r in np.unique(fr):
+            cands = fc[fr == r]
+            alt = int(cands[int(dist[r, cands].argmin())])
+            at_alt = float(base[alt] + t[r, alt] * seg_along[alt])
+            if self._gap(at_alt, float(near_m[r])) < self._gap(float(at_best[r]), float(near_m[r])):
+                chosen[r] = alt
+        out_along = along(rows, chosen) % self.loop_m
+        out_dist = dist[rows, chosen]
+        return [(float(a), float(d)) for a, d in zip(out_along, out_dist, strict=True)]
+
+    def _segments(self) -> tuple[Floats, Floats, Floats, Floats, Floats, Floats, float]:
+        """Segment starts and vectors in metres around the first vertex, x and y apart, and ``_xy``'s east scale.
+
+        Computed once: every report uses them.
+        """
         cached = self.__dict__.get("_segments_cache")
         if cached is None:
             xy = _xy(self.lat, self.lon, float(self.lat[0]), float(self.lon[0]))
             d = xy[1:] - xy[:-1]
-            cached = (xy[:-1], d, np.maximum((d * d).sum(axis=1), 1e-12), np.diff(self.along_m))
+            a = xy[:-1]
+            k = EARTH_RADIUS_M * math.cos(math.radians(float(self.lat[0])))
+            cached = (np.ascontiguousarray(a[:, 0]), np.ascontiguousarray(a[:, 1]), np.ascontiguousarray(d[:, 0]),
+                      np.ascontiguousarray(d[:, 1]), np.maximum((d * d).sum(axis=1), 1e-12), np.diff(self.along_m), k)
             object.__setattr__(self, "_segments_cache", cached)
-        return cast("tuple[Floats, Floats, Floats, Floats]", cached)
+        return cast("tuple[Floats, Floats, Floats, Floats, Floats, Floats, float]", cached)
 
-    def _gap(self, a: Floats | float, b: float) -> Floats:
+    def _gap(self, a: Floats | float, b: Floats | float) -> Floats:
         """Distance along the loop between positions, either way round."""
         half = self.loop_m / 2
         return np.asarray(np.abs((np.asarray(a) - b + half) % self.loop_m - half), dtype=np.float64)
