@@ -23,7 +23,9 @@ With ``--fleets 1000,2000`` each fleet size instead runs ``--runs`` stages of ``
 (routes of ``--per-route`` buses), the median run's figures reported with the load average before and
 after; ``--peer-src DIR`` measures another checkout's service (its ``src``) the same way, side by side.
 ``decisions_per_report`` is the service's controller decisions over the reports it accepted: 1 when
-the cost grows with the reports received, not with the fleet.
+the cost grows with the reports received, not with the fleet. ``service_cpu_ms_per_report`` is the
+CPU time the service's process used (user + system, ``/proc``) over the reports sent: what a report
+costs whatever else the machine runs, so ``1000 / it`` bounds the reports a second one core serves.
 
 Run: ``python benchmarks/bench_serve.py [--minutes 10] [--buses 200] [--routes 10] [--stage-s 30]``, or
 ``python benchmarks/bench_serve.py --fleets 1000,2000 --stage-s 30 --runs 3``.
@@ -80,6 +82,13 @@ def _rss_mb(pid: int) -> float:
     return math.nan
 
 
+def _cpu_s(pid: int) -> float:
+    """User plus system CPU seconds the process has used (``/proc/PID/stat``)."""
+    with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 class Fleet:
     """The buses of every route: where the timetable puts them at a time, as a GPS report."""
 
@@ -118,6 +127,7 @@ async def drive(url: str, fleet: Fleet, n_buses: int, seconds: float, pid: int, 
     groups = [list(range(i, min(i + group, n_buses))) for i in range(0, n_buses, group)]
     async with httpx.AsyncClient(base_url=url, timeout=10.0, limits=limits) as client:
         start = float(math.ceil(time.time()))  # whole seconds: each bus's report timestamps one apart
+        cpu_start = _cpu_s(pid)
         sent = 0
         pending: set[asyncio.Task[None]] = set()
 
@@ -163,6 +173,7 @@ async def drive(url: str, fleet: Fleet, n_buses: int, seconds: float, pid: int, 
                 next_rss += 10.0
         if pending:
             await asyncio.wait(pending, timeout=15.0)
+        cpu_used = _cpu_s(pid) - cpu_start
         health = (await client.get("/healthz")).json()
         metrics = (await client.get("/metrics")).text
     lat = np.asarray(latencies)
@@ -176,6 +187,7 @@ async def drive(url: str, fleet: Fleet, n_buses: int, seconds: float, pid: int, 
         "max_ms": float(lat.max()) if lat.size else math.nan,
         "server_p99_ms": _server_p99_ms(metrics),
         "decisions_per_report": _decisions(metrics) / max(1, int(health["accepted"])),
+        "service_cpu_ms_per_report": cpu_used / max(1, sent) * 1e3,
         "rss_first_minute_mb": float(np.mean(first)), "rss_last_minute_mb": float(np.mean(last)),
         "rss_samples_mb": [round(m, 1) for _, m in rss],
     }
@@ -217,7 +229,7 @@ def run_stage(scenarios: list[Scenario], n_buses: int, seconds: float, folder: P
     server = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True, env=env)
     try:
         url = f"http://127.0.0.1:{port}"
-        deadline = time.time() + 120
+        deadline = time.time() + 600  # a hundred routes warm up their controllers first
         while True:
             try:
                 if httpx.get(url + "/healthz", timeout=1.0).status_code == 200:
@@ -278,7 +290,9 @@ def fleet_runs(sizes: list[int], per_route: int, stage_s: float, runs: int, fold
                "p50_ms": med["p50_ms"], "max_ms": med["max_ms"], "server_p99_ms": med["server_p99_ms"],
                "sent": med["sent"], "answered": med["answered"], "service_accepted": med["service_accepted"],
                "lost": int(med["sent"]) - int(med["service_accepted"]),  # type: ignore[call-overload]
-               "failures": med["failures"], "decisions_per_report": med["decisions_per_report"],
+               "failures": med["failures"], "service_rejected": med["service_rejected"],
+               "decisions_per_report": med["decisions_per_report"],
+               "service_cpu_ms_per_report": med["service_cpu_ms_per_report"],
                "meets_deadline": all(passes(r) for r in got),
                "load_average_before": med["load_average_before"], "load_average_after": med["load_average_after"]}
         print(json.dumps({"fleet": row}), flush=True)

@@ -565,3 +565,28 @@ def test_an_empty_folder_of_scenarios_is_one_line(tmp_path: Path, capsys: pytest
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--scenario" in err[0] and "no scenario" in err[0], err
+
+
+def test_reports_arriving_late_make_no_extra_decisions(route: Route) -> None:
+    """Live, the tick refreshes buses gone silent, not buses whose reports come in late: no spiral."""
+    clock = {"now": EPOCH + 100.5}
+    fresh = [Route.build(route.scenario, route.estimator.shape, "lookahead", 5)]
+    service = AdvisoryService(fresh, epoch_s=EPOCH, wall_clock=lambda: clock["now"])
+
+    def decisions() -> float:
+        hist = [m for m in service.registry.collect() if m.name == "safestop_decision_seconds"][0]
+        return [s.value for s in hist.samples if s.name.endswith("_count")][0]
+
+    service.ingest(EPOCH + 100, [_good(service, 100, 0), _good(service, 100, 1)], 0.0)
+    assert decisions() == 2
+    for t in range(101, 110):  # bus 0 reports every second, each report 2.5 s late; bus 1 is silent
+        clock["now"] = EPOCH + t + 2.5
+        service.ingest(EPOCH + t, [_good(service, t, 0)], 0.0)
+        t_now = service.start_tick()
+        if t_now is not None:
+            service.tick_route(0, t_now)
+        service.end_tick()
+    refreshed_1 = decisions() - 2 - 9  # one decision per report of bus 0; the rest are bus 1's refreshes
+    assert refreshed_1 == 5 and fresh[0].advice[1]["t_s"] == 111  # the silent bus: every refresh_s = 2 s
+    assert fresh[0].advice[0]["t_s"] == 109  # the late one keeps the advice of its own (late) report
+    assert service.rejected["shed"] == 0

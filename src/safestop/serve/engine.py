@@ -107,6 +107,7 @@ class Route:
     estimator: RouteEstimator
     advice: dict[int, dict[str, Any]] = field(default_factory=dict)
     trail: Trail = field(init=False)  # the last hour's reported positions (the page's time-space diagram)
+    heard: dict[int, float] = field(default_factory=dict)  # bus -> the service's time its last report came in
 
     def __post_init__(self) -> None:
         self.trail = Trail(self.model.n_buses)
@@ -284,6 +285,7 @@ class AdvisoryService:
             result.accepted += 1
             route = self.routes[ri]
             route.trail.add(bus, t_s, route.estimator.tracks[bus].position_m % route.model.loop_m)
+            route.heard[bus] = now
             touched.setdefault((ri, t_s), {})[bus] = None
         for ri in projected:
             self.routes[ri].estimator.projected.clear()
@@ -562,15 +564,18 @@ class AdvisoryService:
     def tick_route(self, index: int, t_now: int) -> list[dict[str, Any]]:
         """Advice from the dead-reckoned state for the route's buses whose advice is ``refresh_s`` old.
 
-        Live, only buses whose last report is not stale (a stale bus keeps its last advice, shown
-        stale), the oldest advice first, at most :attr:`max_refresh_per_tick` over all routes a
-        tick and none while the service is behind; what is left is counted as ``shed``.
+        Live, only buses not heard from for ``refresh_s`` (a bus whose reports come in, however
+        late, gets its advice from them: reports arriving late make no extra work) and whose last
+        report is not stale (a stale bus keeps its last advice, shown stale), the oldest advice
+        first, at most :attr:`max_refresh_per_tick` over all routes a tick and none while the
+        service is behind; what is left is counted as ``shed``.
         """
         route = self.routes[index]
         due = [h for h, a in route.advice.items() if a["t_s"] <= t_now - self.refresh_s]
         if not self.feed_clock:
             now = self.now()
-            due = sorted((h for h in due if now - route.advice[h]["state"]["report_timestamp"] <= self.stale_s),
+            due = sorted((h for h in due if now - route.advice[h]["state"]["report_timestamp"] <= self.stale_s
+                          and now - route.heard.get(h, -math.inf) >= self.refresh_s),
                          key=lambda h: route.advice[h]["t_s"])
             budget = 0 if self.behind else (self._refresh_budget or 0)
             if len(due) > budget:
