@@ -353,9 +353,14 @@ def test_reading_a_feed_while_a_poll_waits_is_not_blocked(route: Route) -> None:
         assert asyncio.run(both(url)) < 1.0
 
 
+BLANK_TOKEN = "--token (or SAFESTOP_TOKEN) must not be blank nor start or end with a space"
+
+
 @pytest.mark.parametrize(("args", "flag"), [
-    (["--host", "0.0.0.0", "--token", " "], "--token"), (["--token", ""], "--token"),
-    (["--data", "FILE"], "--data"), (["--vehicle-positions", "nosuch.pb"], "--vehicle-positions"),
+    (["--host", "0.0.0.0", "--token", " "], f"safestop: {BLANK_TOKEN}"),  # the exact inputs, exact lines
+    (["--data", "FILE"], "safestop: --data must be a folder, and FILE is a file"),
+    (["--vehicle-positions", "nosuch.pb"], "safestop: --vehicle-positions: no such file nosuch.pb"),
+    (["--token", ""], "--token"),
     (["--vehicle-positions", "ftp://agency.example/vp.pb"], "--vehicle-positions"),
     (["--host", "192.0.2.1"], "--token"), (["--shape", "nosuch.csv"], "--shape"),
 ])
@@ -371,7 +376,7 @@ def test_serve_refuses_unsafe_or_missing_inputs_in_one_line(args: list[str], fla
         main(["serve", "--port", "0", *args])
     assert exc.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and flag in err[0], err
+    assert len(err) == 1 and (err[0] == flag if flag.startswith("safestop: ") else flag in err[0]), err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["FILE"] and (tmp_path / "FILE").read_text() == "mine\n"
 
 
