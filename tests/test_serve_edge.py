@@ -22,7 +22,7 @@ from google.transit import gtfs_realtime_pb2 as rt
 from safestop.model.builtin import builtin_scenario
 from safestop.model.plant import DWELL
 from safestop.serve.app import FeedSource, ServeOptions, create_app, running_server
-from safestop.serve.engine import MAX_PENDING_IDS, AdvisoryService, Route
+from safestop.serve.engine import MAX_PENDING_IDS, AdvisoryService, IngestResult, Route
 from safestop.serve.feed import VehicleReport, encode_feed
 from safestop.serve.replay import REPLAY_EPOCH_S
 
@@ -595,3 +595,28 @@ def test_reports_arriving_late_make_no_extra_decisions(route: Route) -> None:
     assert refreshed_1 == 5 and fresh[0].advice[1]["t_s"] == 111  # the silent bus: every refresh_s = 2 s
     assert fresh[0].advice[0]["t_s"] == 109  # the late one keeps the advice of its own (late) report
     assert service.rejected["shed"] == 0
+
+
+def test_a_feed_arriving_behind_its_own_pace_sheds_and_a_steadily_late_one_does_not(route: Route) -> None:
+    """Requests queueing up (the pushed feed's lag growing over its least lag of the last minute) is behind."""
+    clock = {"now": EPOCH + 100.2}
+    fresh = [Route.build(route.scenario, route.estimator.shape, "lookahead", 5)]
+    service = AdvisoryService(fresh, epoch_s=EPOCH, wall_clock=lambda: clock["now"])
+
+    def post(t: int, lag: float) -> IngestResult:
+        clock["now"] = EPOCH + t + lag
+        return service.ingest(EPOCH + t, [_good(service, t, 0)], 0.0)
+
+    steady = [post(t, 30.2) for t in range(100, 110)]  # an AVL feed always 30 s old: its own pace
+    assert not service.behind and all(len(r.advice) == 1 for r in steady) and service.backlog_s < 0.01
+    got = post(110, 35.5)  # 5.3 s more than its pace: requests are queueing
+    assert service.behind and service.backlog_s == pytest.approx(5.3)
+    assert got.accepted == 1 and got.rejected == {"shed": 1} and got.advice == []
+    assert service.health()["behind"] is True
+    got = post(111, 30.3)  # caught up
+    assert not service.behind and len(got.advice) == 1
+    post(112, 36.0)
+    assert service.behind
+    clock["now"] += 10.0  # nothing pushed since: the backlog is forgotten at the next tick
+    service.start_tick()
+    assert not service.behind and service.backlog_s == 0.0

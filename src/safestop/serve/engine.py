@@ -14,7 +14,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections import Counter, OrderedDict
+from collections import Counter, OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -167,6 +167,14 @@ class AdvisoryService:
         # load shedding (live): see start_tick
         self.shed_lag_s, self.shed_report_age_s, self.max_refresh_per_tick = 0.5, 3.0, 200
         self.behind = False
+        self._tick_late = False
+        # how far behind its own pace a route's pushed feed arrives: a message's lag (service time
+        # minus its header's) over the least lag of the route's last minute; a backlog of requests
+        # grows it, a feed that is always 30 s old does not; backlog_s is the largest over the routes
+        self.backlog_window_s, self.backlog_s = 60.0, 0.0
+        self._lags: dict[int, deque[tuple[float, float]]] = {}
+        self._backlogs: dict[int, float] = {}
+        self._lag_noted_s = -math.inf
         self._refresh_budget: int | None = None
         self.max_feed_jump_s = max_feed_jump_s
         # the most recent unknown vehicle and trip ids, with how often and when last seen
@@ -289,6 +297,9 @@ class AdvisoryService:
             touched.setdefault((ri, t_s), {})[bus] = None
         for ri in projected:
             self.routes[ri].estimator.projected.clear()
+        if not self.feed_clock and header_ts is not None and touched:
+            for ri in {ri for ri, _ in touched}:
+                self._note_lag(ri, now, now - header_ts)
         self.accepted += result.accepted
         self.m_accepted.inc(result.accepted)
         for (ri, t_s), buses in sorted(touched.items()):
@@ -304,6 +315,19 @@ class AdvisoryService:
             result.ticked = self.tick()
         self.m_tracked.set(len(self.vehicles))
         return result
+
+    def _note_lag(self, route: int, now: float, lag: float) -> None:
+        """Keep the route's backlog (see ``backlog_s``) and whether the service is behind, from a message's lag."""
+        lags = self._lags.setdefault(route, deque())
+        while lags and lags[-1][1] >= lag:  # a monotonic queue: the least lag of the window at its head
+            lags.pop()
+        lags.append((now, lag))
+        while lags[0][0] < now - self.backlog_window_s:
+            lags.popleft()
+        self._backlogs[route] = max(0.0, lag - lags[0][1])
+        self._lag_noted_s = now
+        self.backlog_s = max(self._backlogs.values())
+        self.behind = self._tick_late or self.backlog_s > self.shed_report_age_s
 
     def _locate(self, rep: VehicleReport, header_ts: float | None, now: float
                 ) -> tuple[float, int, int, int, str | None, int]:
@@ -549,11 +573,18 @@ class AdvisoryService:
     def start_tick(self, lag_s: float = 0.0) -> int | None:
         """The second to tick, or None if this second has been ticked already.
 
-        ``lag_s``: how late the tick started (live); over :attr:`shed_lag_s` the service is behind:
+        ``lag_s``: how late the tick started (live); over :attr:`shed_lag_s`, or with a route's
+        pushed feed arriving over :attr:`shed_report_age_s` later than its own pace (``backlog_s``:
+        requests queue up while the service cannot keep up, which the tick alone does not see), the
+        service is behind:
         this tick refreshes nothing and reports already :attr:`shed_report_age_s` old get no
         decision until it catches up (both counted as ``shed``), so falling behind makes less work.
         """
-        self.behind = not self.feed_clock and lag_s > self.shed_lag_s
+        self._tick_late = not self.feed_clock and lag_s > self.shed_lag_s
+        if self.now() - self._lag_noted_s > 2 * self.shed_report_age_s:
+            self._backlogs.clear()  # no pushed message for a while: no backlog to speak of
+            self.backlog_s = 0.0
+        self.behind = self._tick_late or (not self.feed_clock and self.backlog_s > self.shed_report_age_s)
         self._refresh_budget = self.max_refresh_per_tick if not self.feed_clock else None
         t_now = self.scenario_second(self.now())
         if self.last_tick_s is not None and t_now <= self.last_tick_s:
@@ -652,4 +683,4 @@ class AdvisoryService:
         status = "ok" if age is not None and age <= self.stale_s else ("no reports yet" if age is None else "stale")
         return {"status": status, "feed_age_s": age, "buses_tracked": len(self.vehicles), "accepted": self.accepted,
                 "rejected": dict(self.rejected), "feed_fetch_errors": dict(self.fetch_errors),
-                "unknown": self.unknown_ids(), "behind": self.behind}
+                "unknown": self.unknown_ids(), "behind": self.behind, "backlog_s": round(self.backlog_s, 3)}

@@ -140,7 +140,10 @@ class Health(BaseModel):
     rejected: dict[str, int]
     feed_fetch_errors: dict[str, int]
     unknown: Unknown
-    behind: bool = Field(description="the last tick started late: refreshes and late reports' decisions are shed")
+    behind: bool = Field(description="the last tick started late, or a route's pushed feed arrives over 3 s behind "
+                                     "its own pace: refreshes and late reports' decisions are shed")
+    backlog_s: float = Field(description="how much later than its own pace (the least lag of its last minute) the "
+                                         "most delayed route's pushed feed arrives")
 
 
 class RouteSummary(BaseModel):
