@@ -175,6 +175,9 @@ async def drive(url: str, fleet: Fleet, n_buses: int, seconds: float, pid: int, 
             await asyncio.wait(pending, timeout=15.0)
         cpu_used = _cpu_s(pid) - cpu_start
         health = (await client.get("/healthz")).json()
+        t_board = time.perf_counter()  # the dispatcher's page asks for one route, whatever the fleet
+        board = await client.get(f"/v1/routes/{fleet.buses[0][0]}/board")
+        board_ms = (time.perf_counter() - t_board) * 1e3 if board.status_code == 200 else math.nan
         metrics = (await client.get("/metrics")).text
     lat = np.asarray(latencies)
     first = [m for t, m in rss if t < 60] or [rss[0][1]]
@@ -188,6 +191,7 @@ async def drive(url: str, fleet: Fleet, n_buses: int, seconds: float, pid: int, 
         "server_p99_ms": _server_p99_ms(metrics),
         "decisions_per_report": _decisions(metrics) / max(1, int(health["accepted"])),
         "service_cpu_ms_per_report": cpu_used / max(1, sent) * 1e3,
+        "board_ms": board_ms, "board_kb": len(board.content) / 1e3,
         "rss_first_minute_mb": float(np.mean(first)), "rss_last_minute_mb": float(np.mean(last)),
         "rss_samples_mb": [round(m, 1) for _, m in rss],
     }
@@ -293,6 +297,7 @@ def fleet_runs(sizes: list[int], per_route: int, stage_s: float, runs: int, fold
                "failures": med["failures"], "service_rejected": med["service_rejected"],
                "decisions_per_report": med["decisions_per_report"],
                "service_cpu_ms_per_report": med["service_cpu_ms_per_report"],
+               "board_ms": med["board_ms"], "board_kb": med["board_kb"],
                "meets_deadline": all(passes(r) for r in got),
                "load_average_before": med["load_average_before"], "load_average_after": med["load_average_after"]}
         print(json.dumps({"fleet": row}), flush=True)
