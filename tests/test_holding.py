@@ -8,11 +8,11 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from safestop.errors import ConfigError
+from safestop.errors import ConfigError, FieldError
 from safestop.model.builtin import builtin_scenario, corridor_scenario
 from safestop.model.plant import DWELL, GARAGE, MOVE, BusState, PlantModel, PlantState
 from safestop.model.scenario import Scenario
-from safestop.policies import POLICIES, make_policy
+from safestop.policies import POLICIES, has_param, make_policy
 from safestop.policies.holding import (
     ForwardHeadwayPolicy,
     NoControlPolicy,
@@ -507,16 +507,22 @@ def test_schedule_holding_at_arrival_predicts_the_dwell_from_the_bus_ahead(model
 
 # --- parameters and modes -------------------------------------------------------------------
 @pytest.mark.parametrize(("name", "params", "match"), [
-    ("forward-headway", {"gain": 1.5}, r"`gain` must be from 0 to 1, got 1.5"),
-    ("forward-headway", {"slack_s": -1}, r"`slack_s` must be at least 0, got -1"),
-    ("forward-headway", {"target_headway_s": 0}, r"`target_headway_s` must be above 0"),
-    ("two-way", {"gain": "high"}, r"`gain` must be a number, got 'high'"),
-    ("self-coordinating", {"gain": 1.0}, r"`gain` must be at least 0 and below 1, got 1"),
-    ("no-control", {"cruise_level": True}, r"`cruise_level` must be a number"),
-    ("forward-headway", {"gian": 0.5}, r"`policy` forward-headway: unknown parameter .gian.; known: gain, "),
+    ("forward-headway", {"gain": 1.5}, r"^`policy` forward-headway: `gain` must be from 0 to 1, got 1.5$"),
+    ("forward-headway", {"slack_s": -1}, r"`slack_s` must be at least 0 s, got -1$"),
+    ("forward-headway", {"target_headway_s": 0}, r"`target_headway_s` must be above 0 s, got 0$"),
+    ("two-way", {"gain": "high"}, r"two-way: `gain` must be a number from 0 to 1, got 'high'$"),
+    ("self-coordinating", {"gain": 1.0}, r"`gain` must be at least 0 and below 1, got 1$"),
+    ("no-control", {"cruise_level": True}, r"`cruise_level` must be a number above 0, got True$"),
+    ("forward-headway", {"gian": 0.5}, r"^`policy` forward-headway: unknown parameter .gian.; known: cruise_level, "
+                                       r"control_stops, only_between_buses, board_during_hold, gain, slack_s, "
+                                       r"target_headway_s, measure_at$"),
     ("forward-headway", {"measure_at": "departure"}, r"`measure_at` must be 'arrival' or 'ready', got 'departure'"),
+    ("forward-headway", {"control_stops": 1.5}, r"`control_stops` must be 'auto', 'all' or stop numbers joined by '\+'"),
     ("schedule-holding", {"gain": -0.1}, r"`gain` must be from 0 to 1, got -0.1"),
-    ("lookahead-headway", {"target_headway_s": -3}, r"`target_headway_s` must be above 0"),
+    ("schedule-holding", {"measure_at": "departure"}, r"`measure_at` must be 'ready' or 'arrival', got 'departure'"),
+    ("forward-headway", {"board_during_hold": "no"}, r"`board_during_hold` must be"),
+    ("lookahead-headway", {"target_headway_s": -3}, r"`target_headway_s` must be above 0 s, got -3$"),
+    ("lookahead-headway", {"terminal_cost": "none"}, r"`terminal_cost` must be 'zero' or 'schedule', got 'none'$"),
 ])
 def test_bad_parameters_are_one_line_config_errors(name: str, params: dict[str, object], match: str) -> None:
     with pytest.raises(ConfigError, match=match):
@@ -527,12 +533,13 @@ def test_bad_parameters_are_one_line_config_errors(name: str, params: dict[str, 
     (0, r"street stops 1 to 3 .*got 0"),
     ("1+x", r"'all' or stop numbers joined by '\+'"),
     ("5", r"street stops 1 to 3 .*got 5"),
-    (1.5, r"'all' or stop numbers"),
+    ((1, 9), r"street stops 1 to 3 .*got 9"),
 ])
 def test_bad_control_stops_fail_on_reset(model: PlantModel, spec: object, match: str) -> None:
-    policy = ForwardHeadwayPolicy(control_stops=spec)  # type: ignore[arg-type]
-    with pytest.raises(ConfigError, match=match):
+    policy = ForwardHeadwayPolicy(control_stops=spec)
+    with pytest.raises(FieldError, match=match) as info:
         policy.reset(model)
+    assert info.value.field == "policy" and info.value.path == "policy.params.control_stops"
 
 
 def test_cruise_level_must_be_a_speed_level(model: PlantModel) -> None:
@@ -683,7 +690,7 @@ ALL_POLICIES = sorted(POLICIES)
 def test_every_strategy_keeps_the_plant_invariants(name: str) -> None:
     base = builtin_scenario("bellaire-peak")
     for seed in (0, 1):
-        policy = make_policy(name, horizon_s=3) if name.startswith("lookahead") else make_policy(name)
+        policy = make_policy(name, horizon_s=3) if has_param(name, "horizon_s") else make_policy(name)
         sc = scenario_for(base, policy)
         check_invariants(simulate(policy, BuiltinPlant(sc), seed=seed, duration_s=800, record_timing=False), sc)
 
@@ -704,14 +711,13 @@ startups = st.one_of(st.none(), st.fixed_dictionaries({
 
 
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(name=st.sampled_from([n for n in ALL_POLICIES if not n.startswith("lookahead")]),
+@given(name=st.sampled_from([n for n in ALL_POLICIES if not has_param(n, "horizon_s")]),
        seed=st.integers(0, 2**31 - 1), capacity=st.integers(3, 40), scale=st.floats(0.3, 3.0),
        cv=st.floats(0.0, 0.5), measure_at=st.sampled_from(["arrival", "ready"]), startup=startups)
 def test_invariants_hold_for_any_strategy_seed_and_crowding(name: str, seed: int, capacity: int, scale: float,
                                                              cv: float, measure_at: str,
                                                              startup: dict[str, object] | None) -> None:
-    takes = name in ("forward-headway", "two-way")
-    policy = make_policy(name, measure_at=measure_at) if takes else make_policy(name)
+    policy = make_policy(name, measure_at=measure_at) if has_param(name, "measure_at") else make_policy(name)
     sc = scenario_for(crowded(capacity, scale, cv, startup), policy)
     result = simulate(policy, BuiltinPlant(sc), seed=seed, duration_s=600, record_timing=False)
     check_invariants(result, sc)

@@ -6,11 +6,11 @@ status 2, with nothing written.
 
 from __future__ import annotations
 
-import inspect
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -28,8 +28,13 @@ try:  # Typer 0.2x ships its own copy of Click; older releases use Click itself.
     import typer._click.core as click
     from typer._click import exceptions as _cx
 except ImportError:  # pragma: no cover
-    import click  # type: ignore[no-redef]
-    from click import exceptions as _cx  # type: ignore[no-redef]
+    import click  # type: ignore[no-redef]  # the same module, under Click's own name
+    from click import exceptions as _cx  # type: ignore[no-redef]  # likewise
+
+if TYPE_CHECKING:
+    from rich.progress import Progress
+
+    from safestop.model.scenario import Scenario
 
 __all__ = ["app", "main"]
 
@@ -158,12 +163,12 @@ def _figures(value: str) -> str:
     return value
 
 
-def _check_duration(scenario: object, duration: int | None, allow_idle: bool) -> None:
+def _check_duration(scenario: Scenario, duration: int | None, allow_idle: bool) -> None:
     """Refuse (or with --allow-idle, warn about) a duration past the last trip's end."""
     from safestop.model.limits import check_service
 
     try:
-        idle = check_service(scenario, duration, allow_idle=allow_idle)  # type: ignore[arg-type]
+        idle = check_service(scenario, duration, allow_idle=allow_idle)
     except ConfigError as exc:
         raise ConfigError(f"{exc.reason}; add --allow-idle to run it anyway", field=exc.field) from None
     if idle is not None:
@@ -173,7 +178,8 @@ def _check_duration(scenario: object, duration: int | None, allow_idle: bool) ->
 @app.command()
 def simulate(
     scenario: Scenario_ = "bellaire",
-    policy: Annotated[str, typer.Option(help="policy name (see `safestop policies`)")] = "baseline",
+    policy: Annotated[str, typer.Option(help="policy: name[:key=value...], e.g. forward-headway:gain=0.4 "
+                                        "(see `safestop policies`)")] = "baseline",
     seed: Annotated[int, typer.Option(min=0, help="seed of the run's random streams")] = 0,
     duration: Duration = None,
     horizon: Horizon = None,
@@ -189,13 +195,15 @@ def simulate(
     from safestop.experiments.runner import RunSpec, run, validate
     from safestop.io import check_out
     from safestop.model.limits import check_run_fits, check_window
+    from safestop.policies import parse_policy
 
     check_out(out, "simulate", overwrite=overwrite)
     draw = _figures(figures) != "none"  # one run: it is the first and all
+    name, params = parse_policy(policy)  # the registry's check, field `policy`
     sc = load_scenario(scenario)
     check_window(sc, duration)  # as compare refuses it: a warm-up past the end leaves the measures nothing
-    spec = RunSpec.of(sc, policy, _policy_params(policy, horizon), seed=seed, duration_s=duration, backend=backend,
-                      traffic=traffic, record_timing=timing, figures=draw)
+    spec = RunSpec.of(sc, name, {**params, **_policy_params(name, params, horizon)}, seed=seed, duration_s=duration,
+                      backend=backend, traffic=traffic, record_timing=timing, figures=draw)
     validate(spec)  # a FieldError, worded with the flag by main() through FLAGS
     pol = spec.make_policy()
     adapted = pol.adapt_scenario(sc)  # e.g. the holding strategies run in headway mode
@@ -204,23 +212,26 @@ def simulate(
     with _progress(spec.duration, f"{policy} on {sc.name}") as tick:
         output = run(spec, progress=None if tick is None else lambda done, _total: tick(done))
     output.write(out, overwrite=overwrite)
-    result = output.result
-    tot = result.summary["totals"]
-    dec = result.summary["decisions"]
-    echo(f"wrote {out}: {tot['arrived']} passengers, {tot['passenger_seconds']:.0f} passenger-seconds waited, "
-         f"decision mean {dec['mean_ms']:.3f} ms / max {dec['max_ms']:.3f} ms")
+    from safestop.sim.measure_registry import headline
+
+    echo(f"wrote {out}: {headline(output.result.summary)}")
 
 
 @app.command()
 def policies() -> None:
-    """List the policies."""
-    from safestop.policies import POLICIES
+    """List the policies and each one's parameters: type, default, bounds and help."""
+    from safestop.policies import POLICIES, policy_parameters
 
     rows = []
-    for name, factory in sorted(POLICIES.items()):
-        doc = (factory.__doc__ or "").strip().splitlines()[0] if factory.__doc__ else ""
-        rows.append((name, doc))
-    print_table(("policy", "description"), rows)
+    for name, cls in POLICIES.items():
+        doc = (cls.__doc__ or "").strip().splitlines()[0] if cls.__doc__ else ""
+        rows.append((name, "", "", "", "", doc))
+        for p in policy_parameters(name):
+            default = "none" if p.default is None else str(p.default).lower() if isinstance(p.default, bool) \
+                else str(p.default)
+            rows.append(("", p.name, p.type, default, p.bounds, p.help))
+    print_table(("policy", "parameter", "type", "default", "bounds", "description"), rows,
+                title="Policies: write one as name[:key=value...] in every command")
 
 
 @app.command()
@@ -253,7 +264,7 @@ def compare(
     draw = _figures(figures)
     look = None if horizon is None else parse_horizon(horizon)
     _check_duration(load_scenario(scenario), duration, allow_idle)
-    from safestop.experiments.compare.run import run_cli
+    from safestop.cli.compare import run_cli
 
     run_cli(scenario, policies, runs, out, duration, workers, seed, timing, draw, backend, traffic,
             horizon=look, overwrite=overwrite, warmup_s=warmup, arrivals=arrivals)
@@ -300,7 +311,22 @@ def reproduce(
     # the runs held at once: one a worker, and never more workers than runs
     check_run_fits(longest.scenario, longest.duration_s, max(config.horizons),
                    runs_at_once=min(workers or os.cpu_count() or 1, len(tasks)))
-    run_command(config, out, echo, overwrite=overwrite)
+    run_command(config, out, echo, overwrite=overwrite, command=_reproduce_command(config))
+
+
+def _reproduce_command(config: Any) -> str:
+    """The command that reproduces these results (the output folder left out), for the report."""
+    hs = config.horizons
+    span = f"{hs[0]}-{hs[-1]}" if hs == tuple(range(hs[0], hs[-1] + 1)) else ",".join(map(str, hs))
+    parts = ["safestop reproduce", f"--scenario {config.scenario}", f"--runs {config.runs}", f"--horizons {span}",
+             f"--seed {config.seed_base}"]
+    if config.duration_s is not None:
+        parts.append(f"--duration {config.duration_s}")
+    if config.run_figures != "first":
+        parts.append(f"--figures {config.run_figures}")
+    off = (("--no-timing", config.record_timing), ("--no-sensitivity", config.sensitivity))
+    parts += [flag for flag, on in off if not on]
+    return " ".join(parts)
 
 
 def parse_horizon(text: str) -> int | str:
@@ -317,21 +343,21 @@ def parse_horizon(text: str) -> int | str:
     return value
 
 
-def _policy_params(policy: str, horizon: str | None) -> dict[str, object]:
+def _policy_params(policy: str, params: dict[str, object], horizon: str | None) -> dict[str, object]:
+    """``--horizon`` as the policy's ``horizon_s`` (checked by the registry, as every command checks it)."""
     if horizon is None:
         return {}
     value = parse_horizon(horizon)
-    from safestop.experiments.runner import check_policy_params
-    from safestop.policies import POLICIES
+    from safestop.policies import check_policy, has_param
 
-    try:  # the look-ahead policy's own bound, the one every command applies
-        check_policy_params("lookahead", {"horizon_s": value})
+    if not has_param(policy, "horizon_s"):
+        raise ConfigError(f": policy {policy!r} has no look-ahead horizon (use it with lookahead)", field="horizon_s")
+    if "horizon_s" in params:
+        raise ConfigError(f": the policy sets horizon_s={params['horizon_s']} already", field="horizon_s")
+    try:  # the policy's own bound, the one every command applies
+        check_policy(policy, {"horizon_s": value})
     except FieldError as exc:
         raise ConfigError(exc.reason, field="horizon_s") from None
-
-    factory = POLICIES.get(policy)
-    if factory is not None and "horizon_s" not in inspect.signature(factory).parameters:
-        raise ConfigError(f": policy {policy!r} has no look-ahead horizon (use it with lookahead)", field="horizon_s")
     return {"horizon_s": value}
 
 
@@ -340,19 +366,19 @@ class _progress:
 
     def __init__(self, total: int, label: str) -> None:
         self.total, self.label = total, label
-        self.bar = None
+        self.bar: Progress | None = None
 
-    def __enter__(self):  # type: ignore[no-untyped-def]
+    def __enter__(self) -> Callable[[int], None] | None:
         if not sys.stderr.isatty() or self.total < 2000:
             return None
         from rich.console import Console
         from rich.markup import escape
         from rich.progress import Progress
 
-        self.bar = Progress(console=Console(stderr=True), transient=True)
-        self.bar.start()
-        task = self.bar.add_task(escape(self.label), total=self.total)  # a scenario's name is text, not markup
-        return lambda done: self.bar.update(task, completed=done)  # type: ignore[union-attr]
+        bar = self.bar = Progress(console=Console(stderr=True), transient=True)
+        bar.start()
+        task = bar.add_task(escape(self.label), total=self.total)  # a scenario's name is text, not markup
+        return lambda done: bar.update(task, completed=done)
 
     def __exit__(self, *exc: object) -> None:
         if self.bar is not None:
@@ -361,13 +387,13 @@ class _progress:
 
 # The library names a setting by its field; the command line by its flag (the same flag everywhere).
 FLAGS = {
-    "out": "--out", "seed": "--seed", "runs": "--runs", "duration_s": "--duration", "workers": "--workers",
-    "horizon_s": "--horizon", "horizons": "--horizons", "policy": "--policy", "policies": "--policies",
-    "backend": "--backend", "traffic": "--traffic", "figures": "--figures", "scheduler": "--scheduler",
-    "scenario": "--scenario", "warmup_s": "--warmup", "arrivals": "--arrivals",
+    "out": "--out", "overwrite": "--overwrite", "seed": "--seed", "runs": "--runs", "duration_s": "--duration",
+    "workers": "--workers", "horizon_s": "--horizon", "horizons": "--horizons", "policy": "--policy",
+    "policies": "--policies", "backend": "--backend", "traffic": "--traffic", "figures": "--figures",
+    "scheduler": "--scheduler", "scenario": "--scenario", "warmup_s": "--warmup", "arrivals": "--arrivals",
+    "agent": "--agent", "background": "--background", "label": "--label", "algo": "--algo",
+    "baselines": "--baselines", "allow_idle": "--allow-idle", "retry_failed": "--retry-failed",
     "loop_distance_m": "--loop-distance", "bus": "--bus",  # gtfs, rl evaluate
-    # the run recipe's paths (runner.FieldError) for the settings a flag sets
-    "policy.params.horizon_s": "--horizon", "policy.params": "--policy",
 }
 
 
@@ -402,11 +428,11 @@ def _no_hyphen_breaks() -> None:
     try:
         from typer._click import _textwrap
     except ImportError:  # pragma: no cover - Click itself
-        from click import _textwrap  # type: ignore[no-redef]
+        from click import _textwrap  # type: ignore[no-redef]  # the same module, under Click's own name
     if getattr(_textwrap.TextWrapper, "safestop", False):
         return
 
-    class _Wrapper(_textwrap.TextWrapper):  # type: ignore[misc, name-defined]
+    class _Wrapper(_textwrap.TextWrapper):
         safestop = True
 
         def __init__(self, *args: Any, **kwargs: Any) -> None:
@@ -419,7 +445,7 @@ def _no_hyphen_breaks() -> None:
             if not cur_line:
                 cur_line.append(reversed_chunks.pop())
 
-    _textwrap.TextWrapper = _Wrapper  # type: ignore[misc]
+    _textwrap.TextWrapper = _Wrapper  # type: ignore[misc]  # replacing Click's class is the point
 
 
 def command() -> click.Command:

@@ -35,13 +35,14 @@ from __future__ import annotations
 
 import operator
 from abc import abstractmethod
-from typing import SupportsIndex
+from dataclasses import dataclass
+from typing import Any, Literal, SupportsIndex
 
-from safestop.errors import ConfigError
 from safestop.model.plant import DWELL, GARAGE, MOVE, BusState, PlantModel, PlantState
 from safestop.model.scenario import Scenario
 from safestop.model.startup import virtual_bus_s
 from safestop.policies.base import OperatingMode, Policy
+from safestop.policies.params import PolicyParams, param, policy_error
 
 __all__ = [
     "ForwardHeadwayPolicy",
@@ -138,10 +139,23 @@ class NoControlPolicy(Policy):
 
     name = "no-control"
 
-    def __init__(self, cruise_level: float = 1.0) -> None:
-        super().__init__()
-        self.cruise_level = _number(self.name, "cruise_level", cruise_level, low=0.0, low_open=True)
+    @dataclass(frozen=True)
+    class Params(PolicyParams):
+        """The parameters this policy declares (its help is in `safestop policies`)."""
+
+        cruise_level: float = param(1.0, "speed level between stops, a multiple of speed.level_step "
+                                    "(1: drive with the traffic)", low=0.0, low_open=True)
+
+    params: Params
+
+    def __init__(self, params: PolicyParams | None = None, /, **values: Any) -> None:
+        super().__init__(params, **values)
         self._cruise_index = 0
+
+    @property
+    def cruise_level(self) -> float:
+        """The speed level buses cruise at between stops."""
+        return self.params.cruise_level
 
     @property
     def operating_mode(self) -> OperatingMode:
@@ -149,18 +163,12 @@ class NoControlPolicy(Policy):
         return "headway"
 
     def reset(self, model: PlantModel) -> None:
-        if model.schedule_mode:
-            raise ConfigError(
-                f"policy {self.name}: releases buses itself and needs `operations.mode = \"headway\"`, "
-                f"but scenario {model.scenario.name!r} is in schedule mode (`safestop compare` sets the mode itself)"
-            )
+        super().reset(model)  # the operating mode first
         steps = self.cruise_level / model.lam
         if abs(steps - round(steps)) > 1e-9 or not 1 <= round(steps) <= model.n_levels:
-            raise ConfigError(
-                f"policy {self.name}: `cruise_level` must be a speed level from {model.lam:g} to "
-                f"{model.n_levels * model.lam:g} in steps of {model.lam:g}, got {self.cruise_level:g}"
-            )
-        super().reset(model)
+            raise self.param_error(
+                f"must be a speed level from {model.lam:g} to {model.n_levels * model.lam:g} in steps of "
+                f"{model.lam:g}, got {self.cruise_level:g}", "cruise_level")
         self._cruise_index = round(steps)
 
     def decide(self, state: PlantState) -> list[int]:
@@ -206,22 +214,26 @@ class HoldingPolicy(NoControlPolicy):
     that bus's hold the group's first bus did not get, so a group of any size leaves spaced.
     """
 
-    def __init__(self, *, control_stops: str | list[int] | tuple[int, ...] = "auto", cruise_level: float = 1.0,
-                 measure_at: str = "arrival", only_between_buses: bool = False,
-                 board_during_hold: bool = True) -> None:
-        super().__init__(cruise_level=cruise_level)
-        if measure_at not in ("arrival", "ready"):
-            raise ConfigError(f"policy {self.name}: `measure_at` must be 'arrival' or 'ready', got {measure_at!r}")
-        if not isinstance(only_between_buses, bool):
-            raise ConfigError(f"policy {self.name}: `only_between_buses` must be true or false, "
-                              f"got {only_between_buses!r}")
-        if not isinstance(board_during_hold, bool):
-            raise ConfigError(f"policy {self.name}: `board_during_hold` must be true or false, "
-                              f"got {board_during_hold!r}")
-        self.measure_at = measure_at
-        self.only_between_buses = only_between_buses
-        self.board_during_hold = board_during_hold
-        self._control_spec = control_stops
+    @dataclass(frozen=True)
+    class Params(NoControlPolicy.Params):
+        """The parameters this policy declares (its help is in `safestop policies`)."""
+
+        control_stops: str | int | tuple[int, ...] = param(
+            "auto", "the stops that hold: 'auto' (the scenario's control points, else every street stop), "
+            "'all' (every street stop) or stop numbers joined by '+'",
+            kind="'auto', 'all' or stop numbers joined by '+'")
+        only_between_buses: bool = param(False, "hold only a bus with a bus ahead and one behind on the route "
+                                         "(the EXACT testbed's reading)")
+        board_during_hold: bool = param(True, "a held bus boards riders who come during the hold (false: its "
+                                        "door closes when it is first ready, the testbed's holder)")
+
+    params: Params
+
+    def __init__(self, params: PolicyParams | None = None, /, **values: Any) -> None:
+        super().__init__(params, **values)
+        self.only_between_buses = bool(self.params.only_between_buses)
+        self.board_during_hold = bool(self.params.board_during_hold)
+        self._control_spec: object = self.params.control_stops
         self.control_stops: tuple[int, ...] = ()
         self.holds: list[tuple[int, int, int, float]] = []  # (bus, stop, ready_s, hold_s), for inspection
         self._seen: dict[int, tuple[int, int, int]] = {}
@@ -238,6 +250,11 @@ class HoldingPolicy(NoControlPolicy):
 
     default_slack_s = 0.0
     """The slack of a rule that has one, when neither the policy nor the scenario gives one."""
+
+    @property
+    def measure_at(self) -> str:
+        """The event forward headways are measured between (``arrival`` unless the rule declares it)."""
+        return str(getattr(self.params, "measure_at", "arrival"))
 
     def expected_hold_s(self) -> float:
         """The mean hold the rule gives a bus at a control stop in steady state (its virtual bus holds it)."""
@@ -409,8 +426,8 @@ class HoldingPolicy(NoControlPolicy):
         return out
 
     def _describe_stops(self) -> object:
-        spec = self._control_spec
-        if isinstance(spec, str):
+        spec = self.params.control_stops
+        if isinstance(spec, str | int):
             return spec
         return list(spec)
 
@@ -421,24 +438,26 @@ class ForwardHeadwayPolicy(HoldingPolicy):
     name = "forward-headway"
     default_slack_s = 20.0
 
-    def __init__(
-        self,
-        gain: float = 0.5,
-        slack_s: float | None = None,
-        target_headway_s: float | None = None,
-        control_stops: str | list[int] | tuple[int, ...] = "auto",
-        cruise_level: float = 1.0,
-        measure_at: str = "arrival",
-        only_between_buses: bool = False,
-        board_during_hold: bool = True,
-    ) -> None:
-        super().__init__(control_stops=control_stops, cruise_level=cruise_level, measure_at=measure_at,
-                         only_between_buses=only_between_buses, board_during_hold=board_during_hold)
-        self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0)
-        self._slack_given = None if slack_s is None else _number(self.name, "slack_s", slack_s, low=0.0)
-        self.slack_s = self.default_slack_s if self._slack_given is None else self._slack_given
-        self.target = None if target_headway_s is None else _number(
-            self.name, "target_headway_s", target_headway_s, low=0.0, low_open=True)
+    @dataclass(frozen=True)
+    class Params(HoldingPolicy.Params):
+        """The parameters this policy declares (its help is in `safestop policies`)."""
+
+        gain: float = param(0.5, "share of the headway error the hold makes up", low=0.0, high=1.0)
+        slack_s: float | None = param(None, "seconds added to every hold (default: the scenario's control "
+                                      "slack, else 20 s)", low=0.0, unit="s")
+        target_headway_s: float | None = param(None, "the headway aimed at (default: the scenario's)", low=0.0,
+                                               low_open=True, unit="s")
+        measure_at: Literal["arrival", "ready"] = param("arrival", "the event forward headways are measured "
+                                                        "between: the arrivals or the first ready seconds")
+
+    params: Params
+
+    def __init__(self, params: PolicyParams | None = None, /, **values: Any) -> None:
+        super().__init__(params, **values)
+        self.gain = float(self.params.gain)
+        self._slack_given = self.params.slack_s
+        self.slack_s = self.default_slack_s if self._slack_given is None else float(self._slack_given)
+        self.target = self.params.target_headway_s
 
     def target_headway_s(self) -> float:
         return self.target if self.target is not None else super().target_headway_s()
@@ -463,21 +482,24 @@ class TwoWayPolicy(HoldingPolicy):
     name = "two-way"
     default_slack_s = 10.0
 
-    def __init__(
-        self,
-        gain: float = 0.5,
-        slack_s: float | None = None,
-        control_stops: str | list[int] | tuple[int, ...] = "auto",
-        cruise_level: float = 1.0,
-        measure_at: str = "arrival",
-        only_between_buses: bool = False,
-        board_during_hold: bool = True,
-    ) -> None:
-        super().__init__(control_stops=control_stops, cruise_level=cruise_level, measure_at=measure_at,
-                         only_between_buses=only_between_buses, board_during_hold=board_during_hold)
-        self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0)
-        self._slack_given = None if slack_s is None else _number(self.name, "slack_s", slack_s, low=0.0)
-        self.slack_s = self.default_slack_s if self._slack_given is None else self._slack_given
+    @dataclass(frozen=True)
+    class Params(HoldingPolicy.Params):
+        """The parameters this policy declares (its help is in `safestop policies`)."""
+
+        gain: float = param(0.5, "share of the backward minus the forward headway held (0.5 splits it)",
+                            low=0.0, high=1.0)
+        slack_s: float | None = param(None, "seconds added to every hold (default: the scenario's control "
+                                      "slack, else 10 s)", low=0.0, unit="s")
+        measure_at: Literal["arrival", "ready"] = param("arrival", "the event forward headways are measured "
+                                                        "between: the arrivals or the first ready seconds")
+
+    params: Params
+
+    def __init__(self, params: PolicyParams | None = None, /, **values: Any) -> None:
+        super().__init__(params, **values)
+        self.gain = float(self.params.gain)
+        self._slack_given = self.params.slack_s
+        self.slack_s = self.default_slack_s if self._slack_given is None else float(self._slack_given)
 
     def expected_hold_s(self) -> float:
         """The slack: the backward and forward headways have equal means."""
@@ -499,17 +521,17 @@ class SelfCoordinatingPolicy(HoldingPolicy):
 
     name = "self-coordinating"
 
-    def __init__(
-        self,
-        gain: float = 0.3,
-        control_stops: str | list[int] | tuple[int, ...] = "auto",
-        cruise_level: float = 1.0,
-        only_between_buses: bool = False,
-        board_during_hold: bool = True,
-    ) -> None:
-        super().__init__(control_stops=control_stops, cruise_level=cruise_level,
-                         only_between_buses=only_between_buses, board_during_hold=board_during_hold)
-        self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0, high_open=True)
+    @dataclass(frozen=True)
+    class Params(HoldingPolicy.Params):
+        """The parameters this policy declares (its help is in `safestop policies`)."""
+
+        gain: float = param(0.3, "share of the backward headway held", low=0.0, high=1.0, high_open=True)
+
+    params: Params
+
+    def __init__(self, params: PolicyParams | None = None, /, **values: Any) -> None:
+        super().__init__(params, **values)
+        self.gain = float(self.params.gain)
 
     def hold_s(self, state: PlantState, bus: BusState, forward_s: float | None) -> float:
         return self.gain * max(0.0, self.backward_headway_s(state, bus))
@@ -531,23 +553,26 @@ class ScheduleHoldingPolicy(HoldingPolicy):
     name = "schedule-holding"
     default_slack_s = 20.0
 
-    def __init__(
-        self,
-        gain: float = 0.2,
-        slack_s: float | None = None,
-        control_stops: str | list[int] | tuple[int, ...] = "auto",
-        cruise_level: float = 1.0,
-        measure_at: str = "ready",
-        beta: float | None = None,
-        only_between_buses: bool = False,
-        board_during_hold: bool = True,
-    ) -> None:
-        super().__init__(control_stops=control_stops, cruise_level=cruise_level, measure_at=measure_at,
-                         only_between_buses=only_between_buses, board_during_hold=board_during_hold)
-        self.gain = _number(self.name, "gain", gain, low=0.0, high=1.0)
-        self._slack_given = None if slack_s is None else _number(self.name, "slack_s", slack_s, low=0.0)
-        self.slack_s = self.default_slack_s if self._slack_given is None else self._slack_given
-        self.beta = None if beta is None else _number(self.name, "beta", beta, low=0.0)
+    @dataclass(frozen=True)
+    class Params(HoldingPolicy.Params):
+        """The parameters this policy declares (its help is in `safestop policies`)."""
+
+        gain: float = param(0.2, "share of the arrival lateness kept", low=0.0, high=1.0)
+        slack_s: float | None = param(None, "seconds of slack the virtual schedule adds at every control stop "
+                                      "(default: the scenario's control slack, else 20 s)", low=0.0, unit="s")
+        measure_at: Literal["ready", "arrival"] = param("ready", "the form of the rule: at the first ready "
+                                                        "second, or the paper's at arrival")
+        beta: float | None = param(None, "arrival form: the dwell's share of the headway (default: the stop's "
+                                   "arrival rate over the boarding rate)", low=0.0)
+
+    params: Params
+
+    def __init__(self, params: PolicyParams | None = None, /, **values: Any) -> None:
+        super().__init__(params, **values)
+        self.gain = float(self.params.gain)
+        self._slack_given = self.params.slack_s
+        self.slack_s = self.default_slack_s if self._slack_given is None else float(self._slack_given)
+        self.beta = self.params.beta
         self._arrival_dev: dict[int, float] = {}  # per stop: the arrival deviation of the last bus there
         self._leader_dev: dict[int, float] = {}  # per bus: that of the bus before it at its stop
         self._seen_dev: dict[int, tuple[int, int, int]] = {}
@@ -620,24 +645,6 @@ class ScheduleHoldingPolicy(HoldingPolicy):
         return out
 
 
-def _number(policy: str, field: str, value: object, *, low: float | None = None, high: float | None = None,
-            low_open: bool = False, high_open: bool = False) -> float:
-    """Return a validated real parameter, or raise a one-line ConfigError naming it."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(f"policy {policy}: `{field}` must be a number, got {value!r}")
-    x = float(value)
-    if x != x or (low is not None and (x < low or (low_open and x == low))) or (
-            high is not None and (x > high or (high_open and x == high))):
-        if low is not None and high is not None and not (low_open or high_open):
-            bounds = f"from {low:g} to {high:g}"
-        else:
-            lo = "" if low is None else (f"above {low:g}" if low_open else f"at least {low:g}")
-            hi = "" if high is None else (f"below {high:g}" if high_open else f"at most {high:g}")
-            bounds = " and ".join(p for p in (lo, hi) if p)
-        raise ConfigError(f"policy {policy}: `{field}` must be {bounds}, got {x:g}")
-    return x
-
-
 def _parse_stops(policy: str, spec: object, n_stops: int, scenario_stops: list[int] | None = None) -> tuple[int, ...]:
     """Control stops from ``"auto"``, ``"all"``, ``"1+3"``, an int or a list of ints; street stops only.
 
@@ -662,14 +669,11 @@ def _parse_stops(policy: str, spec: object, n_stops: int, scenario_stops: list[i
                 raise ValueError("not a stop number")
             value = int(item) if isinstance(item, str) else operator.index(item)
         except (TypeError, ValueError):
-            raise ConfigError(
-                f"policy {policy}: `control_stops` must be 'auto', 'all' or stop numbers joined by '+', got {spec!r}"
-            ) from None
+            raise policy_error(policy, f"must be 'auto', 'all' or stop numbers joined by '+', got {spec!r}",
+                               "control_stops") from None
         if not 1 <= value < n_stops:
-            raise ConfigError(
-                f"policy {policy}: `control_stops` must be street stops 1 to {n_stops - 1} (the depot "
-                f"dispatches by the timetable), got {value}"
-            )
+            raise policy_error(policy, f"must be street stops 1 to {n_stops - 1} (the depot dispatches by the "
+                               f"timetable), got {value}", "control_stops")
         if value not in stops:
             stops.append(value)
     return tuple(sorted(stops))
