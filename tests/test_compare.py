@@ -39,7 +39,8 @@ def test_parse_policies_reads_names_parameters_and_types() -> None:
 @pytest.mark.parametrize(("text", "match"), [
     ("baseline,bogus", r"^--policies: unknown policy 'bogus'; known: baseline, "),
     ("forward-headway:gian=0.5",
-     r"^--policies forward-headway: unknown parameter 'gian'; known: cruise_level, control_stops, gain, slack_s"),
+     r"^--policies forward-headway: unknown parameter 'gian'; known: cruise_level, control_stops, "
+     r"only_between_buses, board_during_hold, gain, slack_s"),
     ("baseline:horizon_s=5", r"^--policies baseline: unknown parameter 'horizon_s'; known: none$"),
     ("two-way:gain", r"^--policies two-way: parameters are written key=value, got 'gain'$"),
     ("two-way:gain=", r"parameters are written key=value"),
