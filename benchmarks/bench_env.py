@@ -8,6 +8,10 @@
     level drawn at random among the feasible ones (no observation, no recording, no reward), as the
     ratio of wall time per step.
 
+(c) vector envs: one ``BusSpeedEnv`` against Gymnasium's ``SyncVectorEnv`` and ``AsyncVectorEnv`` of
+    ``--vector-envs`` envs (default 2, one worker process each for the async one), in env-steps a
+    second (a vector step of n envs is n env-steps), the same random agent on each env.
+
 Each figure is the median of ``--repeats`` runs of ``--episodes`` whole episodes (an hour each), per
 wall second and per CPU second of the process (``time.process_time``): on a shared, busy machine the
 wall figure drops while the CPU figure stays close to what an idle one gives.
@@ -58,6 +62,27 @@ def parallel_steps_per_s(env: BusSpeedParallelEnv, episodes: int) -> tuple[float
     return steps / (time.perf_counter() - start), steps / (time.process_time() - cpu)
 
 
+def vector_steps_per_s(kind: str, n_envs: int, episodes: int, flat: bool = False) -> tuple[float, float]:
+    """Env-steps a second of a vector of ``n_envs`` bellaire envs (``sync`` or ``async``), ``episodes`` hours each.
+
+    The CPU figure counts this process only: the async workers' CPU time is in other processes.
+    """
+    from gymnasium.vector import AsyncVectorEnv, SyncVectorEnv
+
+    cls = AsyncVectorEnv if kind == "async" else SyncVectorEnv
+    build = (lambda: make_flat(scenario="bellaire")) if flat else (lambda: BusSpeedEnv("bellaire"))
+    vec = cls([build for _ in range(n_envs)])
+    vec.reset(seed=0)
+    vec.action_space.seed(0)
+    steps = episodes * 3600
+    start, cpu = time.perf_counter(), time.process_time()
+    for _ in range(steps):
+        vec.step(vec.action_space.sample())
+    wall, used = time.perf_counter() - start, time.process_time() - cpu
+    vec.close()
+    return steps * n_envs / wall, steps * n_envs / max(used, 1e-9)
+
+
 def bare_steps_per_s(name: str, episodes: int) -> tuple[float, float]:
     sc = builtin_scenario(name)
     duration = sc.timetable.service_span_s
@@ -82,6 +107,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--episodes", type=int, default=3)
+    parser.add_argument("--vector-envs", type=int, default=2)
+    parser.add_argument("--only-vector", action="store_true", help="only (c): single, sync and async side by side")
     args = parser.parse_args()
     warnings.filterwarnings("ignore", message=".*infinity.*")
     cases = {
@@ -95,6 +122,16 @@ def main() -> None:
             BusSpeedParallelEnv("bellaire-4bus"), args.episodes),
         "bare plant loop, bellaire-4bus": lambda: bare_steps_per_s("bellaire-4bus", args.episodes),
     }
+    n = args.vector_envs
+    vector = {
+        "single BusSpeedEnv, Dict (env-steps)": lambda: env_steps_per_s(BusSpeedEnv("bellaire"), args.episodes),
+        f"SyncVectorEnv x {n}, Dict (env-steps)": lambda: vector_steps_per_s("sync", n, args.episodes),
+        f"AsyncVectorEnv x {n}, Dict (env-steps)": lambda: vector_steps_per_s("async", n, args.episodes),
+        "single BusSpeedFlat (env-steps)": lambda: env_steps_per_s(make_flat(scenario="bellaire"), args.episodes),
+        f"SyncVectorEnv x {n}, flat (env-steps)": lambda: vector_steps_per_s("sync", n, args.episodes, True),
+        f"AsyncVectorEnv x {n}, flat (env-steps)": lambda: vector_steps_per_s("async", n, args.episodes, True),
+    }
+    cases = vector if args.only_vector else {**cases, **vector}
     wall: dict[str, float] = {}
     cpu: dict[str, float] = {}
     print(f"load average before: {os.getloadavg()[0]:.2f}")
@@ -103,8 +140,8 @@ def main() -> None:
         rates = [run() for _ in range(args.repeats)]
         wall[label] = statistics.median(r[0] for r in rates)
         cpu[label] = statistics.median(r[1] for r in rates)
-        print(f"{label:52s} {wall[label]:>12,.0f} {cpu[label]:>12,.0f}  steps/s")
-    for name, rate in (("wall", wall), ("CPU", cpu)):
+        print(f"{label:52s} {wall[label]:>12,.0f} {cpu[label]:>12,.0f}  steps/s   (load {os.getloadavg()[0]:.2f})")
+    for name, rate in (() if args.only_vector else (("wall", wall), ("CPU", cpu))):
         one = rate["bare plant loop, bellaire"] / rate["BusSpeedEnv, bellaire (1 bus)"]
         four = rate["bare plant loop, bellaire-4bus"] / rate["BusSpeedParallelEnv, bellaire-4bus (4 agents)"]
         print(f"overhead over the bare plant loop ({name} time per step, env / bare): {one:.2f}x one bus, "

@@ -128,13 +128,41 @@ def test_same_seed_and_actions_give_identical_observations_rewards_and_tables():
     assert not res_c.tables["passengers"].equals(res_a.tables["passengers"])
 
 
-def test_reset_seeds_follow_on_and_bad_seeds_are_refused():
+def test_a_seed_roots_a_stream_of_independent_episode_seeds_and_bad_seeds_are_refused():
+    from safestop.envs.bus_env import episode_seed
+
     env = BusSpeedEnv("bellaire", duration_s=10)
-    assert env.reset(seed=5)[1]["seed"] == 5
-    assert env.reset()[1]["seed"] == 6 and env.reset()[1]["seed"] == 7
+    assert env.reset(seed=5)[1]["seed"] == 5  # the passengers of simulate --seed 5
+    following = [env.reset()[1]["seed"] for _ in range(3)]
+    assert following == [episode_seed(5, k) for k in (1, 2, 3)]
+    assert 6 not in following and len(set(following)) == 3  # not s + 1: that is the next env's first episode
+    assert env.reset(seed=5)[1]["seed"] == 5 and env.reset()[1]["seed"] == following[0]  # a seed restarts its stream
     for bad in (-1, 1.5, "3", True):
         with pytest.raises(ConfigError, match="seed must be a non-negative integer"):
             env.reset(seed=bad)  # type: ignore[arg-type]
+
+
+def test_no_two_episodes_of_a_4_env_vector_share_a_passenger_stream():
+    from gymnasium.vector import SyncVectorEnv
+
+    vec = SyncVectorEnv([lambda: BusSpeedEnv("bellaire", duration_s=30) for _ in range(4)])
+    episodes: set[tuple[int, int, float]] = set()
+
+    def note() -> None:
+        for i, env in enumerate(vec.envs):
+            ep = env.unwrapped._episode
+            # the episode's passenger stream, by its first draw: the uniform of stop 1's first arrival batch
+            episodes.add((i, ep.seed, ep.plant._exo._arrival[1][0]))
+
+    vec.reset(seed=0)  # Gymnasium seeds env i with 0 + i
+    note()
+    for _ in range(5 * 31):  # five episodes of 30 s each (the step after the last resets the env)
+        vec.step(np.ones(4, np.int64))
+        note()
+    vec.close()
+    assert {i for i, _, _ in episodes} == {0, 1, 2, 3} and len(episodes) >= 4 * 5
+    assert len({seed for _, seed, _ in episodes}) == len(episodes)
+    assert len({draw for _, _, draw in episodes}) == len(episodes)
 
 
 def test_the_episode_is_truncated_at_the_duration_and_terminated_when_the_bus_has_no_trip_left():
@@ -149,7 +177,7 @@ def test_the_episode_is_truncated_at_the_duration_and_terminated_when_the_bus_ha
     data = builtin_scenario("bellaire").model_dump()
     data["timetable"]["service_span_s"] = 500
     short = Scenario.from_dict(data)
-    env = BusSpeedEnv(short, duration_s=2000)
+    env = BusSpeedEnv(short, duration_s=2000, plant_info=True)
     result = run_episode(env, PolicyAgent("baseline"), seed=1)
     assert result.duration_s == 585 + 1  # arrives back at 585 s, parked from the next second
     assert result.tables["departures"]["departure_s"].isna().sum() == 1
@@ -164,7 +192,7 @@ def test_the_episode_is_truncated_at_the_duration_and_terminated_when_the_bus_ha
 def test_the_env_driven_by_a_policy_adapter_gives_the_tables_of_simulate(name, policy, params):
     sc = builtin_scenario(name)
     background = make_policy(policy, **params)  # the other buses of bellaire-peak run the same policy
-    env = BusSpeedEnv(sc, bus=sc.timetable.buses - 1, duration_s=900, background=background)
+    env = BusSpeedEnv(sc, bus=sc.timetable.buses - 1, duration_s=900, background=background, plant_info=True)
     agent = PolicyAgent(policy, **params)
     result = run_episode(env, agent, seed=3)
     reference = simulate(make_policy(policy, **params), BuiltinPlant(sc), seed=3, duration_s=900, record_timing=False)
@@ -176,7 +204,7 @@ def test_the_env_driven_by_a_policy_adapter_gives_the_tables_of_simulate(name, p
 @pytest.mark.parametrize(("policy", "params"), [("lookahead", {"horizon_s": 5}), ("forward-headway", {})])
 def test_the_parallel_env_driven_by_a_policy_adapter_gives_the_tables_of_simulate(policy, params):
     sc = make_policy(policy, **params).adapt_scenario(builtin_scenario("bellaire-4bus"))
-    env = BusSpeedParallelEnv(sc, duration_s=900)
+    env = BusSpeedParallelEnv(sc, duration_s=900, plant_info=True)
     agent = PolicyAgent(policy, **params)
     obs, infos = env.reset(seed=2)
     while env.agents:
@@ -289,7 +317,7 @@ def test_the_env_runs_on_sumo_and_gives_the_tables_of_simulate_on_sumo():
     from safestop.plants.backends import make_plant
 
     sc = builtin_scenario("bellaire")
-    env = BusSpeedEnv(sc, backend="sumo", traffic="light", duration_s=200)
+    env = BusSpeedEnv(sc, backend="sumo", traffic="light", duration_s=200, plant_info=True)
     result = run_episode(env, PolicyAgent("baseline"), seed=4)
     env.close()
     assert result.backend == "sumo"
@@ -395,7 +423,9 @@ def test_rl_evaluate_runs_a_python_callable(tmp_path):
     ("no_such_module_xyz:agent", "--agent no_such_module_xyz:agent: No module named"),
     ("missing-model.zip", "--agent: no such model file"),
     ("justtext", "--agent must be module:function, a model .zip or policy:NAME"),
-    ("policy:warp-drive", "--policies: unknown policy 'warp-drive'"),
+    ("policy:warp-drive", "--agent policy:warp-drive: unknown policy 'warp-drive'"),
+    ("os:system", "--agent os:system: must be called as f(observation, info) -> action"),
+    ("os:getcwd", "--agent os:getcwd: must be called as f(observation, info) -> action"),
 ])
 def test_rl_evaluate_bad_agent_is_one_line_and_exit_2(tmp_path, capsys, agent, message):
     from safestop.cli.main import main
@@ -407,6 +437,20 @@ def test_rl_evaluate_bad_agent_is_one_line_and_exit_2(tmp_path, capsys, agent, m
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err
     assert not out.exists()
+
+
+def test_rl_evaluate_bad_background_and_baselines_name_their_flags(tmp_path, capsys):
+    from safestop.cli.main import main
+
+    for argv, start in ((["--background", "nosuch"], "safestop: --background: unknown policy 'nosuch'"),
+                        (["--baselines", "nosuch"], "safestop: --baselines: unknown policy 'nosuch'")):
+        with pytest.raises(SystemExit) as exc:
+            main(["rl", "evaluate", "--agent", "policy:baseline", "--runs", "2", "--duration", "10",
+                  "--out", str(tmp_path / "e"), *argv])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and err.startswith(start), err
+        assert not (tmp_path / "e").exists()
 
 
 def test_rl_evaluate_flags_follow_the_other_commands(tmp_path, capsys):
@@ -427,3 +471,27 @@ def test_rl_evaluate_flags_follow_the_other_commands(tmp_path, capsys):
     assert exc.value.code == 2
     assert (mine / "notes.txt").read_text() == "keep me" and sorted(p.name for p in mine.iterdir()) == ["notes.txt"]
     assert "--out" in capsys.readouterr().err
+
+
+def test_the_flat_env_gives_gymnasiums_flattening_exactly():
+    from gymnasium import spaces
+
+    for name in ("bellaire", "bellaire-4bus"):
+        flat = make_flat(scenario=name, duration_s=400, bus=1 if name != "bellaire" else 0)
+        inner = flat.unwrapped
+        assert flat.observation_space == spaces.flatten_space(inner.observation_space)
+        obs, info = flat.reset(seed=2)
+        agent = masked_random(0)
+        done = False
+        while not done:
+            expected = spaces.flatten(inner.observation_space, observe_dict(inner))
+            assert obs.dtype == expected.dtype
+            np.testing.assert_array_equal(obs, expected)
+            obs, _, terminated, truncated, info = flat.step(agent(obs, info))
+            done = terminated or truncated
+
+
+def observe_dict(env):
+    from safestop.envs.observation import observe
+
+    return observe(env.model, env._episode.state, env.bus)

@@ -16,6 +16,20 @@ __all__ = ["rl_app"]
 
 rl_app = typer.Typer(no_args_is_help=True, help="Reinforcement-learning environments: evaluate agents against the DP.")
 
+# The fields the rl commands' library functions name, as their flags (the other commands' are main.FLAGS).
+RL_FLAGS = {"agent": "--agent", "algo": "--algo", "label": "--label", "bus": "--bus", "background": "--background",
+            "baselines": "--baselines", "tasks": "--tasks", "agents": "--agents", "plant_info": "--agent"}
+
+
+def _flagged(exc: Exception) -> Exception:
+    """A library error worded with this command's flags (a one-line ConfigError without a field)."""
+    from safestop.cli.main import FLAGS
+    from safestop.errors import ConfigError, SafestopError
+
+    if isinstance(exc, SafestopError):
+        return ConfigError(exc.worded({**FLAGS, **RL_FLAGS}))
+    return exc
+
 
 @rl_app.command("evaluate")
 def evaluate_command(
@@ -65,11 +79,15 @@ def evaluate_command(
         words += ["--figures", figures]
     command = " ".join(shlex.quote(w) for w in words)
     bar = _ProgressBar(f"agent and {baselines or 'no baselines'} x {runs} runs")
+    from safestop.errors import SafestopError
+
     try:
         result = evaluate(scenario, agent, label=label, algo=algo, baselines=baselines, runs=runs, first_seed=seed,
                           duration_s=duration, backend=backend, traffic=traffic, bus=bus, background=background,
                           timing=timing, out=out, figures=figures, overwrite=overwrite, command=command,
                           progress=bar)
+    except SafestopError as exc:
+        raise _flagged(exc) from None
     finally:
         bar.close()
     from safestop.envs.evaluate import mean_cost_j
@@ -81,3 +99,53 @@ def evaluate_command(
         cost = mean_cost_j(result, spec.label)
         console.print(f"{spec.label:24s} passenger-seconds waited {mean:,.0f}, cost J {cost:,.0f} (means of {runs})")
     console.print(f"wrote {out}: report.html, report.md, tables/, figures/, runs/")
+
+
+@rl_app.command("benchmark")
+def benchmark_command(
+    out: Annotated[Path, typer.Option(help="output folder: new or empty, or an earlier output of this command "
+                                      "with --overwrite")] = Path("out/rl-benchmark"),
+    tasks: Annotated[str | None, typer.Option(help="tasks, comma-separated (default: every task)")] = None,
+    runs: Annotated[int | None, typer.Option(help="held-out seeds per agent, 2 to the task's 10 (default: all)")] = None,
+    agents: Annotated[str | None, typer.Option(help="reference agents, comma-separated (default: all)")] = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite",
+                                            help="replace an earlier output of this command in --out")] = False,
+) -> None:
+    """Score the reference agents (random, constants, baseline, DPs, holding rules) on the tasks' held-out seeds."""
+    from rich.console import Console
+
+    from safestop.errors import ConfigError, SafestopError
+
+    try:
+        from safestop.envs.benchmark import benchmark, write_scores
+        from safestop.envs.tasks import get_task
+    except ImportError as exc:
+        raise ConfigError(f"safestop rl needs the rl extra (pip install safestop[rl]): {exc}") from None
+    from safestop.io import atomic_dir
+
+    names = [t.strip() for t in tasks.split(",") if t.strip()] if tasks else None
+    chosen = [a.strip() for a in agents.split(",") if a.strip()] if agents else None
+    words = ["safestop", "rl", "benchmark", "--out", str(out)]
+    for flag, value in (("--tasks", tasks), ("--runs", runs), ("--agents", agents)):
+        if value is not None:
+            words += [flag, str(value)]
+    console = Console(stderr=True)
+    try:
+        for name in names or []:
+            get_task(name)  # an unknown task is refused before anything runs
+        if runs is not None and runs < 2:
+            raise ConfigError(f"must be at least 2 (a 95% confidence interval needs two), got {runs}", field="runs")
+
+        def progress(task: str, agent: str, done: int, total: int) -> None:
+            console.print(f"{task}: {agent} ({done} of {total} runs)", highlight=False)
+
+        with atomic_dir(out, "rl benchmark", overwrite=overwrite) as tmp:
+            results = benchmark(names, runs=runs, agents=chosen, progress=progress)
+            write_scores(results, tmp, command=" ".join(shlex.quote(w) for w in words))
+    except SafestopError as exc:
+        raise _flagged(exc) from None
+    shown = Console()
+    for name, (scores, flag) in results.items():
+        best = min(scores, key=lambda s: s.ci[0])
+        shown.print(f"{name:22s} headline {str(flag).lower():5s} best {best.agent} (J {best.ci[0]:,.0f})")
+    shown.print(f"wrote {out}: scores.csv, runs.csv, report.md, report.html")

@@ -12,6 +12,7 @@ environment (:meth:`PolicyAgent.act_all`).
 from __future__ import annotations
 
 import importlib
+import inspect
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -19,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from safestop.envs.observation import level_to_action
-from safestop.errors import ConfigError
+from safestop.errors import ConfigError, FieldError, SafestopError
 from safestop.model.plant import PlantModel
 from safestop.policies import Policy, make_policy
 from safestop.sim.results import RunResult
@@ -42,6 +43,9 @@ class PolicyAgent:
 
     def _start(self, info: Mapping[str, Any]) -> None:
         """At a new episode (``t_s`` 0, the reset's info) reset the policy on the episode's plant model."""
+        if "plant" not in info:
+            raise FieldError("plant_info", "must be True for a policy agent: a policy decides on the plant's "
+                                           "state, info['plant']")
         if info["t_s"] == 0:
             self._model = info["plant"].model
             self.policy.reset(self._model)
@@ -102,30 +106,47 @@ def load_agent(spec: str, observation_space: Any, *, algo: str = "ppo") -> Agent
     if spec.startswith("policy:"):
         from safestop.experiments.compare.run import parse_policies
 
-        (ps,) = parse_policies(spec.removeprefix("policy:"))
-        return PolicyAgent(ps.name, **ps.params)
+        try:
+            (ps,) = parse_policies(spec.removeprefix("policy:"))
+            return PolicyAgent(ps.name, **ps.params)
+        except SafestopError as exc:
+            raise FieldError("agent", f"{spec}: {exc.reason.lstrip(': ')}") from None
     if spec.endswith(".zip"):
         if not Path(spec).is_file():
-            raise ConfigError(f"--agent: no such model file {spec!r}")
+            raise FieldError("agent", f": no such model file {spec!r}")
         try:
             import stable_baselines3 as sb3
         except ImportError:
-            raise ConfigError("--agent: a saved model needs Stable-Baselines3: pip install safestop[sb3]") from None
+            raise FieldError("agent", ": a saved model needs Stable-Baselines3: pip install safestop[sb3]") from None
         classes: dict[str, Any] = {"ppo": sb3.PPO, "dqn": sb3.DQN, "a2c": sb3.A2C}
         if algo.lower() not in classes:
-            raise ConfigError(f"--algo must be one of {', '.join(classes)}, got {algo!r}")
+            raise FieldError("algo", f"must be one of {', '.join(classes)}, got {algo!r}")
         model = classes[algo.lower()].load(spec, device="cpu")
         return SB3Agent(model, observation_space, label=f"{algo.lower()}:{Path(spec).stem}")
     module, sep, name = spec.partition(":")
     if not sep or not module or not name:
-        raise ConfigError(f"--agent must be module:function, a model .zip or policy:NAME, got {spec!r}")
+        raise FieldError("agent", f"must be module:function, a model .zip or policy:NAME, got {spec!r}")
     try:
         obj = getattr(importlib.import_module(module), name)
     except (ImportError, AttributeError) as exc:
-        raise ConfigError(f"--agent {spec}: {exc}") from None
+        raise FieldError("agent", f"{spec}: {exc}") from None
     if not callable(obj):
-        raise ConfigError(f"--agent {spec}: {name} is not callable")
+        raise FieldError("agent", f"{spec}: {name} is not callable")
+    check_agent_signature(spec, obj)
     return obj  # type: ignore[no-any-return]
+
+
+def check_agent_signature(spec: str, obj: Callable[..., Any]) -> None:
+    """Refuse a callable that cannot be called as ``agent(observation, info)`` (``os:system`` takes one argument)."""
+    try:
+        signature = inspect.signature(obj)
+    except (TypeError, ValueError):  # a builtin without a signature: the first call will tell
+        return
+    try:
+        signature.bind(None, None)
+    except TypeError as exc:
+        raise FieldError("agent", f"{spec}: must be called as f(observation, info) -> action, "
+                                  f"but {signature} does not take those two arguments ({exc})") from None
 
 
 def run_episode(env: Any, agent: Agent, seed: int, policy: dict[str, Any] | None = None) -> RunResult:

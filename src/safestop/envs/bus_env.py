@@ -29,22 +29,46 @@ from safestop.plants.builtin import Plant
 from safestop.policies import Policy
 from safestop.sim.results import RunResult
 
-__all__ = ["BusSpeedEnv", "make_flat"]
+__all__ = ["BusSpeedEnv", "EpisodeSeeds", "FastFlattenObservation", "episode_seed", "make_flat"]
 
 RewardKind = Literal["total", "bus"]
 
 
-def next_seed(env: gym.Env[Any, Any] | Any, seed: int | None, previous: int | None) -> int:
-    """The run seed of an episode: the one given, else the previous one plus 1, else one from ``np_random``.
+def episode_seed(root: int, episode: int) -> int:
+    """The run seed of the ``episode``-th episode (from 0) after ``reset(seed=root)``.
 
-    So ``reset(seed=s)`` followed by plain ``reset()`` calls runs seeds ``s, s + 1, ...``: the paired
-    seeds ``compare`` uses, and common random numbers against any policy run on them.
+    Episode 0 runs ``root`` itself, so ``reset(seed=s)`` gives the passengers of ``simulate --seed s``.
+    Episode ``k > 0`` runs a 63-bit seed drawn from child ``k`` of ``SeedSequence(root)``, an
+    independent stream: not ``root + k``, which is the first episode of the env a Gymnasium vector
+    env seeds with ``root + k``. So no two envs of a vector seeded ``s, s + 1, ...`` ever run the
+    same passengers.
     """
-    if seed is not None:
-        return check_seed(seed)
-    if previous is not None:
-        return previous + 1
-    return int(env.np_random.integers(0, 2**31 - 1))
+    if episode == 0:
+        return root
+    words = np.random.SeedSequence(root, spawn_key=(episode,)).generate_state(2, np.uint32)
+    return (int(words[1]) << 31) | (int(words[0]) >> 1)
+
+
+class EpisodeSeeds:
+    """The seeds of an env's episodes: ``reset(seed=s)`` starts a stream, ``reset()`` takes its next seed."""
+
+    def __init__(self) -> None:
+        self.root: int | None = None
+        self.episode = 0
+
+    def next(self, env: gym.Env[Any, Any] | Any, seed: int | None) -> int:
+        """The run seed of the episode a ``reset(seed=seed)`` starts.
+
+        With a seed, episode 0 of a new stream; without, the stream's next episode (the very first
+        ``reset()`` without a seed roots the stream on a seed drawn from the env's ``np_random``).
+        """
+        if seed is not None:
+            self.root, self.episode = check_seed(seed), 0
+        elif self.root is None:
+            self.root, self.episode = int(env.np_random.integers(0, 2**31 - 1)), 0
+        else:
+            self.episode += 1
+        return episode_seed(self.root, self.episode)
 
 
 class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
@@ -65,10 +89,14 @@ class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
         infeasible_action: InfeasibleMode = "project",
         reward: RewardKind = "total",
         record_timing: bool = False,
+        plant_info: bool = False,
     ) -> None:
         self.config = EpisodeConfig(scenario, backend=backend, traffic=traffic, duration_s=duration_s,
                                     background=background, operating_mode=operating_mode,
                                     infeasible_action=infeasible_action, record_timing=record_timing)
+        # The plant view is for agents that decide on the whole state (the DP, the holding rules,
+        # PolicyAgent); off by default, so that a vector env's workers send back small infos.
+        self.plant_info = bool(plant_info)
         if reward not in ("total", "bus"):
             raise ConfigError(f"reward must be 'total' or 'bus', got {reward!r}")
         n_buses = self.config.scenario.timetable.buses
@@ -81,7 +109,7 @@ class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
         self.observation_space = observation_space(self.model, self.config.duration_s)
         self.action_space = action_space()
         self._episode: Episode | None = None
-        self._seed: int | None = None
+        self._seeds = EpisodeSeeds()
         self._finished = False
 
     def reset(
@@ -91,14 +119,14 @@ class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
         if seed is not None:
             check_seed(seed)  # safestop's one-line error before Gymnasium's own check
         super().reset(seed=seed)
-        run_seed = next_seed(self, seed, self._seed)
-        self._seed = run_seed
+        run_seed = self._seeds.next(self, seed)
         self._episode = Episode(self.config, self._plant, self.config.make_background(), (self.bus,), run_seed)
         self.model = self._episode.model
         self._finished = False
         state = self._episode.state
-        info = {"t_s": 0, "seed": run_seed, "bus": self.bus, "action_mask": action_mask(self.model, state, self.bus),
-                "plant": PlantView(self.model, state)}
+        info = {"t_s": 0, "seed": run_seed, "bus": self.bus, "action_mask": action_mask(self.model, state, self.bus)}
+        if self.plant_info:
+            info["plant"] = PlantView(self.model, state)
         return observe(self.model, state, self.bus), info
 
     def step(self, action: object) -> tuple[dict[str, Any], float, bool, bool, dict[str, Any]]:
@@ -124,8 +152,9 @@ class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
             "level": levels[h],
             "cost": {"queue": queue, "position": sum(position), "speed": sum(speed), "total": cost,
                      "bus_position": position[h], "bus_speed": speed[h]},
-            "plant": PlantView(self.model, state),
         }
+        if self.plant_info:
+            info["plant"] = PlantView(self.model, state)
         return observe(self.model, state, h), float(reward), terminated, truncated, info
 
     @property
@@ -150,6 +179,40 @@ class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
         super().close()
 
 
+class FastFlattenObservation(FlattenObservation):
+    """Gymnasium's ``FlattenObservation`` of the ``Dict`` observation, computed directly.
+
+    The same space and the same numbers as ``gymnasium.spaces.flatten`` (a test checks it), in the
+    ``Dict``'s key order, the ``Discrete`` entries one-hot: but one preallocated array filled in
+    place, instead of Gymnasium's generic flatten, which costs more than the env's step itself.
+    """
+
+    def __init__(self, env: gym.Env[Any, Any]) -> None:
+        super().__init__(env)
+        dict_space = env.observation_space
+        assert isinstance(dict_space, gym.spaces.Dict)
+        self._layout: list[tuple[str, int, int, int | None]] = []  # key, offset, size, Discrete start
+        offset = 0
+        for key, sub in dict_space.spaces.items():
+            if isinstance(sub, gym.spaces.Discrete):
+                self._layout.append((key, offset, int(sub.n), int(sub.start)))
+                offset += int(sub.n)
+            else:
+                size = int(np.prod(sub.shape))
+                self._layout.append((key, offset, size, None))
+                offset += size
+        self._size = offset
+
+    def observation(self, observation: dict[str, Any]) -> np.ndarray:
+        out = np.zeros(self._size, self.observation_space.dtype)
+        for key, offset, size, start in self._layout:
+            if start is None:
+                out[offset:offset + size] = observation[key]
+            else:
+                out[offset + int(observation[key]) - start] = 1
+        return out
+
+
 def make_flat(**kwargs: Any) -> FlattenObservation:
-    """``BusSpeedEnv(**kwargs)`` with the observation flattened into one ``Box`` (Gymnasium's wrapper)."""
-    return FlattenObservation(BusSpeedEnv(**kwargs))
+    """``BusSpeedEnv(**kwargs)`` with the observation flattened into one ``Box`` (Gymnasium's layout)."""
+    return FastFlattenObservation(BusSpeedEnv(**kwargs))

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from safestop.envs.agents import Agent, PolicyAgent, load_agent, run_episode
 from safestop.envs.bus_env import BusSpeedEnv
-from safestop.errors import ConfigError
+from safestop.errors import ConfigError, FieldError, SafestopError
 from safestop.experiments.compare.run import (
     MAX_RUNS,
     CompareResult,
@@ -31,6 +31,7 @@ from safestop.experiments.compare.run import (
 from safestop.io import atomic_dir
 from safestop.model.builtin import load_scenario
 from safestop.model.scenario import Scenario
+from safestop.policies import make_policy
 from safestop.sim.results import RunResult
 from safestop.sim.service_measures import headway_table
 
@@ -93,7 +94,15 @@ def evaluate(
     if figures not in ("first", "all", "none"):
         raise ConfigError(f"must be first, all or none, got {figures!r}", field="figures")
     sc = load_scenario(scenario) if isinstance(scenario, str) else scenario
-    specs = parse_policies(baselines) if baselines.strip() else []
+    try:
+        specs = parse_policies(baselines) if baselines.strip() else []
+    except SafestopError as exc:
+        raise FieldError("baselines", exc.reason if exc.reason[:1] == ":" else f": {exc.reason}") from None
+    if isinstance(background, str):
+        try:
+            make_policy(background)
+        except SafestopError as exc:
+            raise FieldError("background", exc.reason if exc.reason[:1] == ":" else f": {exc.reason}") from None
     seeds = list(range(first_seed, first_seed + runs))
     # the references through compare's run recipe: every run validated before any starts
     modes: dict[str, str] = _check(specs, sc, seeds, duration_s, timing, backend, traffic)
@@ -105,12 +114,12 @@ def evaluate(
     else:
         name = label or str(getattr(agent, "__name__", None) or type(agent).__name__)
     if name in modes:
-        raise ConfigError(f"--label: the agent's label {name!r} is also a baseline's; give it another with --label")
+        raise FieldError("label", f": the agent's label {name!r} is also a baseline's; give the agent another label")
     # A safestop policy runs on the scenario it declares (its operating mode), as compare runs it.
     agent_sc = agent.policy.adapt_scenario(sc) if isinstance(agent, PolicyAgent) else sc
     modes[name] = agent_sc.operations.mode
     env = BusSpeedEnv(agent_sc, bus=bus, backend=backend, traffic=traffic, duration_s=duration_s,
-                      background=background, record_timing=timing)
+                      background=background, record_timing=timing, plant_info=True)
     slug = re.sub(r"[^A-Za-z0-9.=_-]+", "_", name.replace(":", "_"))
     total = (len(specs) + 1) * len(seeds)
 

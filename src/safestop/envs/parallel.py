@@ -20,7 +20,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 
 from safestop.envs._bridge import PlantView
-from safestop.envs.bus_env import next_seed
+from safestop.envs.bus_env import EpisodeSeeds
 from safestop.envs.episode import Episode, EpisodeConfig, InfeasibleMode
 from safestop.envs.observation import (
     InvalidActionError,
@@ -60,11 +60,13 @@ class BusSpeedParallelEnv(ParallelEnv[str, dict[str, Any], int]):
         shared_reward: bool = False,
         record_timing: bool = False,
         background: str | Policy = "baseline",
+        plant_info: bool = False,
     ) -> None:
         self.config = EpisodeConfig(scenario, backend=backend, traffic=traffic, duration_s=duration_s,
                                     background=background, operating_mode=operating_mode,
                                     infeasible_action=infeasible_action, record_timing=record_timing)
         self.shared_reward = bool(shared_reward)
+        self.plant_info = bool(plant_info)  # info["plant"] for agents that decide on the whole state
         self._plant = self.config.make_plant()
         self.model = self._plant.model
         self.possible_agents = [agent_name(h) for h in range(self.model.n_buses)]
@@ -73,7 +75,7 @@ class BusSpeedParallelEnv(ParallelEnv[str, dict[str, Any], int]):
         self._obs_space = observation_space(self.model, self.config.duration_s)
         self._act_space = action_space()
         self._episode: Episode | None = None
-        self._seed: int | None = None
+        self._seeds = EpisodeSeeds()
         self.np_random, _ = seeding.np_random(None)
 
     def observation_space(self, agent: str) -> spaces.Space[Any]:
@@ -85,21 +87,23 @@ class BusSpeedParallelEnv(ParallelEnv[str, dict[str, Any], int]):
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[
             dict[str, Any], dict[str, dict[str, Any]]]:
-        """Start a run (seeds as :func:`safestop.envs.bus_env.next_seed`); ``options`` are accepted and unused."""
+        """Start a run (seeds as :class:`safestop.envs.bus_env.EpisodeSeeds`); ``options`` are accepted and unused."""
         if seed is not None:
             check_seed(seed)
             self.np_random, _ = seeding.np_random(seed)
-        run_seed = next_seed(self, seed, self._seed)
-        self._seed = run_seed
+        run_seed = self._seeds.next(self, seed)
         buses = tuple(range(self.model.n_buses))
         self._episode = Episode(self.config, self._plant, self.config.make_background(), buses, run_seed)
         self.model = self._episode.model
         self.agents = [agent_name(h) for h in buses if not self._episode.done(h)]
         state = self._episode.state
-        view = PlantView(self.model, state)
         obs = {a: observe(self.model, state, self._bus[a]) for a in self.agents}
         infos = {a: {"t_s": 0, "seed": run_seed, "bus": self._bus[a],
-                     "action_mask": action_mask(self.model, state, self._bus[a]), "plant": view} for a in self.agents}
+                     "action_mask": action_mask(self.model, state, self._bus[a])} for a in self.agents}
+        if self.plant_info:
+            view = PlantView(self.model, state)
+            for info in infos.values():
+                info["plant"] = view
         return obs, infos
 
     def step(self, actions: dict[str, Any]) -> tuple[
@@ -123,7 +127,7 @@ class BusSpeedParallelEnv(ParallelEnv[str, dict[str, Any], int]):
         levels, applied, projected = ep.levels(by_bus)
         cost, (queue, position, speed) = ep.advance(levels)
         state = ep.state
-        view = PlantView(self.model, state)
+        view = PlantView(self.model, state) if self.plant_info else None
         live = list(self.agents)
         obs, rewards, terms, truncs, infos = {}, {}, {}, {}, {}
         for a in live:
@@ -135,8 +139,9 @@ class BusSpeedParallelEnv(ParallelEnv[str, dict[str, Any], int]):
             infos[a] = {"t_s": ep.t_s, "bus": h, "action_mask": action_mask(self.model, state, h),
                         "action_applied": applied[h], "action_projected": projected[h], "level": levels[h],
                         "cost": {"queue": queue, "position": sum(position), "speed": sum(speed), "total": cost,
-                                 "bus_position": position[h], "bus_speed": speed[h]},
-                        "plant": view}
+                                 "bus_position": position[h], "bus_speed": speed[h]}}
+            if view is not None:
+                infos[a]["plant"] = view
         self.agents = [a for a in live if not (terms[a] or truncs[a])]
         return obs, rewards, terms, truncs, infos
 
