@@ -495,3 +495,85 @@ def observe_dict(env):
     from safestop.envs.observation import observe
 
     return observe(env.model, env._episode.state, env.bus)
+
+
+def test_render_gives_the_time_space_diagram_so_far_and_a_bad_render_mode_is_a_field_error():
+    env = gymnasium.make("safestop/BusSpeed-v0", scenario="bellaire-4bus", duration_s=300, render_mode="rgb_array")
+    env.reset(seed=0)
+    first = env.render()
+    for _ in range(200):
+        env.step(2)
+    later = env.render()
+    assert first.dtype == np.uint8 and first.ndim == 3 and first.shape[2] == 3 and later.shape == first.shape
+    assert not np.array_equal(first, later)  # the buses' lines are drawn as they go
+    assert BusSpeedEnv("bellaire", duration_s=10).render() is None
+    with pytest.raises(ConfigError, match="`render_mode` must be None or 'rgb_array'"):
+        BusSpeedEnv("bellaire", render_mode="ansi")
+
+
+def test_action_masks_after_the_episode_ended_asks_for_a_reset():
+    env = BusSpeedEnv("bellaire", duration_s=5)
+    env.reset(seed=0)
+    for _ in range(5):
+        assert env.action_masks().dtype == bool
+        env.step(1)
+    with pytest.raises(gymnasium.error.ResetNeeded, match="the episode is over"):
+        env.action_masks()
+
+
+def test_the_parallel_env_state_is_every_bus_observation_flattened():
+    from gymnasium import spaces
+
+    env = BusSpeedParallelEnv("bellaire-4bus", duration_s=50)
+    obs, _ = env.reset(seed=1)
+    state = env.state()
+    assert env.state_space.contains(state) and state.shape == env.state_space.shape
+    n = spaces.flatdim(env.observation_space("bus_0"))
+    np.testing.assert_array_equal(state[:n], spaces.flatten(env.observation_space("bus_0"), obs["bus_0"]))
+
+
+def test_the_scaling_and_mask_wrappers():
+    from safestop.envs.wrappers import MaskObservation, ScaleObservation
+
+    scaled = ScaleObservation(make_flat(scenario="bellaire-peak", duration_s=600))
+    masked = MaskObservation(ScaleObservation(BusSpeedEnv("bellaire-peak", duration_s=600)))
+    check_env(masked, skip_render_check=True)
+    obs, info = scaled.reset(seed=0)
+    mobs, minfo = masked.reset(seed=0)
+    np.testing.assert_array_equal(mobs[:-3], obs)
+    np.testing.assert_array_equal(mobs[-3:], info["action_mask"])
+    for _ in range(500):
+        obs, *_ = scaled.step(2)
+        mobs, *_, minfo = masked.step(2)
+        assert np.abs(obs).max() <= 3.0  # of order one: positions over the loop, times over the trip
+        np.testing.assert_array_equal(mobs[-3:], minfo["action_mask"])
+    assert masked.action_masks().tolist() == [bool(m) for m in minfo["action_mask"]]
+
+
+class _SlowToLoad:
+    """An agent whose prepare() takes a while (a model load): it must not count as a decision."""
+
+    def __init__(self):
+        self.ready = False
+
+    def prepare(self):
+        import time
+
+        time.sleep(0.3)
+        self.ready = True
+
+    def __call__(self, obs, info):
+        assert self.ready
+        return 1 if info["action_mask"][1] else int(np.flatnonzero(info["action_mask"])[0])
+
+
+slow_to_load = _SlowToLoad()
+
+
+def test_an_agents_prepare_runs_before_the_episodes_and_is_not_a_decision(tmp_path):
+    from safestop.envs.evaluate import evaluate
+
+    result = evaluate("bellaire", "test_envs:slow_to_load", baselines="baseline", runs=2, duration_s=60,
+                      out=tmp_path / "eval")
+    decisions = result.runs("slow_to_load")[0].summary["decisions"]
+    assert decisions["count"] == 60 and decisions["max_ms"] < 100, decisions

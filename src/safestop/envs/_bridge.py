@@ -112,6 +112,11 @@ class Recording:
         self._recorder.cost[t_s] = cost
         self._recorder.events(events, state)
 
+    def positions_so_far(self) -> tuple[list[int], list[int], list[float]]:
+        """The recorded seconds, buses and positions (m, not wrapped) of the trajectory so far."""
+        traj = self._recorder.traj
+        return traj["t_s"], traj["bus"], traj["position_m"]
+
     def result(self, state: PlantState, seconds: int, policy: dict[str, Any], seed: int, backend: str) -> RunResult:
         """The run's tables and summary over its first ``seconds`` seconds (computed once)."""
         if self._result is None:

@@ -99,9 +99,10 @@ class SB3Agent:
 def load_agent(spec: str, observation_space: Any, *, algo: str = "ppo") -> Agent:
     """An agent from its command-line spec.
 
-    ``module:function`` is a callable ``(obs, info) -> action``; a path ending in ``.zip`` is a saved
-    Stable-Baselines3 model trained with ``algo`` (ppo, dqn or a2c); ``policy:NAME[:key=value...]`` is
-    a safestop policy through :class:`PolicyAgent`.
+    ``module:function`` is a callable ``(obs, info) -> action`` (with a ``prepare()`` method, it is
+    called here, before any episode: a model loaded there is not counted as a decision); a path
+    ending in ``.zip`` is a saved Stable-Baselines3 model trained with ``algo`` (ppo, dqn or a2c);
+    ``policy:NAME[:key=value...]`` is a safestop policy through :class:`PolicyAgent`.
     """
     if spec.startswith("policy:"):
         from safestop.experiments.compare.run import parse_policies
@@ -133,6 +134,9 @@ def load_agent(spec: str, observation_space: Any, *, algo: str = "ppo") -> Agent
     if not callable(obj):
         raise FieldError("agent", f"{spec}: {name} is not callable")
     check_agent_signature(spec, obj)
+    prepare = getattr(obj, "prepare", None)
+    if callable(prepare):
+        prepare()  # load what the agent needs now, so that its first decision time is a decision's
     return obj  # type: ignore[no-any-return]
 
 
@@ -158,7 +162,8 @@ def run_episode(env: Any, agent: Agent, seed: int, policy: dict[str, Any] | None
         done = terminated or truncated
     describe = getattr(agent, "describe", None)
     desc = policy if policy is not None else (describe() if callable(describe) else {"name": _name(agent)})
-    return env.unwrapped.result(desc)
+    result: RunResult = env.unwrapped.result(desc)
+    return result
 
 
 def _name(agent: object) -> str:

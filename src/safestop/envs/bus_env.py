@@ -22,7 +22,7 @@ from gymnasium.wrappers import FlattenObservation
 from safestop.envs._bridge import PlantView
 from safestop.envs.episode import Episode, EpisodeConfig, InfeasibleMode
 from safestop.envs.observation import action_mask, action_space, check_action, observation_space, observe
-from safestop.errors import ConfigError
+from safestop.errors import ConfigError, FieldError
 from safestop.model.randomness import check_seed
 from safestop.model.scenario import Scenario
 from safestop.plants.builtin import Plant
@@ -74,7 +74,7 @@ class EpisodeSeeds:
 class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
     """One bus of a safestop scenario as a Gymnasium environment (see the module docstring)."""
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(
         self,
@@ -90,7 +90,12 @@ class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
         reward: RewardKind = "total",
         record_timing: bool = False,
         plant_info: bool = False,
+        render_mode: str | None = None,
     ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise FieldError("render_mode", f"must be None or 'rgb_array' (the time-space diagram so far), "
+                                            f"got {render_mode!r}")
+        self.render_mode = render_mode
         self.config = EpisodeConfig(scenario, backend=backend, traffic=traffic, duration_s=duration_s,
                                     background=background, operating_mode=operating_mode,
                                     infeasible_action=infeasible_action, record_timing=record_timing)
@@ -166,6 +171,8 @@ class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
         """The current action mask as booleans (the method sb3-contrib's MaskablePPO calls)."""
         if self._episode is None:
             raise ResetNeeded("call reset() before action_masks()")
+        if self._finished:
+            raise ResetNeeded("the episode is over, no action is left to mask: call reset()")
         return action_mask(self.model, self._episode.state, self.bus).astype(bool)
 
     def result(self, policy: dict[str, Any] | None = None) -> RunResult:
@@ -173,6 +180,16 @@ class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
         if self._episode is None:
             raise ResetNeeded("call reset() and run an episode before result()")
         return self._episode.result(policy)
+
+    def render(self) -> np.ndarray | None:
+        """``rgb_array``: the time-space diagram of the episode so far (every bus's loop position by second)."""
+        if self.render_mode is None:
+            return None
+        if self._episode is None:
+            raise ResetNeeded("call reset() before render()")
+        from safestop.envs.render import time_space_rgb
+
+        return time_space_rgb(self._episode, self.bus)
 
     def close(self) -> None:
         self._plant.close()
@@ -198,6 +215,7 @@ class FastFlattenObservation(FlattenObservation):
                 self._layout.append((key, offset, int(sub.n), int(sub.start)))
                 offset += int(sub.n)
             else:
+                assert sub.shape is not None
                 size = int(np.prod(sub.shape))
                 self._layout.append((key, offset, size, None))
                 offset += size

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 from gymnasium.utils import seeding
@@ -43,7 +44,7 @@ def agent_name(bus: int) -> str:
     return f"bus_{bus}"
 
 
-class BusSpeedParallelEnv(ParallelEnv[str, dict[str, Any], int]):
+class BusSpeedParallelEnv(ParallelEnv[str, dict[str, Any], int]):  # type: ignore[misc]  # pettingzoo is untyped
     """Every bus of a safestop scenario as an agent (see the module docstring)."""
 
     metadata: dict[str, Any] = {"name": "safestop_bus_speed_v0", "render_modes": []}
@@ -74,6 +75,10 @@ class BusSpeedParallelEnv(ParallelEnv[str, dict[str, Any], int]):
         self.agents: list[str] = []
         self._obs_space = observation_space(self.model, self.config.duration_s)
         self._act_space = action_space()
+        flat = spaces.flatten_space(self._obs_space)
+        assert isinstance(flat, spaces.Box)
+        self.state_space = spaces.Box(np.tile(flat.low, self.model.n_buses), np.tile(flat.high, self.model.n_buses),
+                                      dtype=flat.dtype)
         self._episode: Episode | None = None
         self._seeds = EpisodeSeeds()
         self.np_random, _ = seeding.np_random(None)
@@ -144,6 +149,17 @@ class BusSpeedParallelEnv(ParallelEnv[str, dict[str, Any], int]):
                 infos[a]["plant"] = view
         self.agents = [a for a in live if not (terms[a] or truncs[a])]
         return obs, rewards, terms, truncs, infos
+
+    def state(self) -> np.ndarray:
+        """The global state: every bus's observation flattened (Gymnasium's layout), one after another.
+
+        Done buses are in it too (their mode is 3), so its shape is ``state_space``'s all episode long.
+        """
+        ep = self._episode
+        if ep is None:
+            raise ResetNeeded("call reset() before state()")
+        return np.concatenate([spaces.flatten(self._obs_space, observe(self.model, ep.state, h))
+                               for h in range(self.model.n_buses)]).astype(self.state_space.dtype)
 
     def result(self, policy: dict[str, Any] | None = None) -> RunResult:
         """The episode's tables and summary, as ``simulate`` would give them."""
