@@ -141,6 +141,11 @@ def main() -> None:
         wall[label] = statistics.median(r[0] for r in rates)
         cpu[label] = statistics.median(r[1] for r in rates)
         print(f"{label:52s} {wall[label]:>12,.0f} {cpu[label]:>12,.0f}  steps/s   (load {os.getloadavg()[0]:.2f})")
+    for kind in ("Dict", "flat"):
+        single = wall["single BusSpeedEnv, Dict (env-steps)" if kind == "Dict" else "single BusSpeedFlat (env-steps)"]
+        sync, asyn = wall[f"SyncVectorEnv x {n}, {kind} (env-steps)"], wall[f"AsyncVectorEnv x {n}, {kind} (env-steps)"]
+        print(f"{kind}: env-steps per wall second over one env's: sync x {n} {sync / single:.2f}, "
+              f"async x {n} {asyn / single:.2f} (target for async: at least 1)")
     for name, rate in (() if args.only_vector else (("wall", wall), ("CPU", cpu))):
         one = rate["bare plant loop, bellaire"] / rate["BusSpeedEnv, bellaire (1 bus)"]
         four = rate["bare plant loop, bellaire-4bus"] / rate["BusSpeedParallelEnv, bellaire-4bus (4 agents)"]

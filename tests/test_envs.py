@@ -188,6 +188,7 @@ def test_the_episode_is_truncated_at_the_duration_and_terminated_when_the_bus_ha
     ("bellaire", "lookahead", {"horizon_s": 5}),
     ("bellaire", "baseline", {}),
     ("bellaire-peak", "baseline", {}),
+    ("bellaire-peak", "lookahead", {"horizon_s": 3}),  # the agent solves its own bus's problem only
 ])
 def test_the_env_driven_by_a_policy_adapter_gives_the_tables_of_simulate(name, policy, params):
     sc = builtin_scenario(name)

@@ -23,6 +23,7 @@ from safestop.envs.observation import level_to_action
 from safestop.errors import ConfigError, FieldError, SafestopError
 from safestop.model.plant import PlantModel
 from safestop.policies import Policy, make_policy
+from safestop.policies.lookahead import LookaheadPolicy
 from safestop.sim.results import RunResult
 
 __all__ = ["Agent", "PolicyAgent", "SB3Agent", "load_agent", "run_episode"]
@@ -55,6 +56,10 @@ class PolicyAgent:
         self._start(info)
         bus = int(info["bus"])
         state = info["plant"].state
+        if isinstance(self.policy, LookaheadPolicy) and type(self.policy).decide is LookaheadPolicy.decide:
+            # the DP solves each bus's problem on its own (decide() loops over them): solve this bus's only
+            level, _ = self.policy.decide_bus(state, bus)
+            return level_to_action(state, bus, level)
         levels = self.policy.decide(state)
         return level_to_action(state, bus, levels[bus])
 
