@@ -1,0 +1,120 @@
+"""The holding environment (safestop/BusHolding-v0 and its PettingZoo version): the checkers, the
+holding rules as agents against ``simulate`` and ``compare``, the headway-variance reward, bad holds."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+from gymnasium.utils.env_checker import check_env
+from pettingzoo.test import parallel_api_test
+
+from safestop.envs.holding import FEATURES, BusHoldingEnv, BusHoldingParallelEnv, HoldingRuleAgent
+from safestop.errors import ConfigError, FieldError
+from safestop.model.builtin import corridor_scenario
+from safestop.plants.builtin import BuiltinPlant
+from safestop.policies import make_policy
+from safestop.sim.results import TABLES
+from safestop.sim.service_measures import headway_table
+from safestop.sim.simulator import simulate
+
+
+@pytest.fixture(autouse=True)
+def _quiet_space_bounds():
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*infinity.*")
+        warnings.filterwarnings("ignore", message=".*different from the unwrapped version.*")
+        warnings.filterwarnings("ignore", message=".*symmetric and normalized space.*")  # a hold is in seconds
+        yield
+
+
+def small_corridor():
+    return corridor_scenario(stops=6, hours=1.0)
+
+
+# --- the holding environment -----------------------------------------------------------------------
+def test_the_holding_env_passes_gymnasiums_checker_and_pettingzoos_parallel_api_test():
+    check_env(BusHoldingEnv(small_corridor(), duration_s=1500), skip_render_check=True)
+    parallel_api_test(BusHoldingParallelEnv(small_corridor(), duration_s=1500), num_cycles=400)
+
+
+@pytest.mark.parametrize(("rule", "params"), [
+    ("no-control", {}),
+    ("forward-headway", {}),
+    ("forward-headway", {"measure_at": "ready", "gain": 0.8}),
+    ("two-way", {}),
+    ("self-coordinating", {}),
+    ("schedule-holding", {}),
+])
+def test_a_holding_rule_as_an_agent_gives_the_tables_of_simulate(rule, params):
+    sc = small_corridor()
+    env = BusHoldingEnv(sc, duration_s=2400, plant_info=True)
+    agent = HoldingRuleAgent(rule, **params)
+    obs, info = env.reset(seed=3)
+    done, total = False, 0.0
+    while not done:
+        obs, reward, terminated, truncated, info = env.step(agent(obs, info))
+        total += reward
+        done = terminated or truncated
+    result = env.result(agent.describe())
+    policy = make_policy(rule, **params)
+    reference = simulate(policy, BuiltinPlant(policy.adapt_scenario(sc)), seed=3, duration_s=2400,
+                         record_timing=False)
+    for name in TABLES:
+        pd.testing.assert_frame_equal(result.tables[name], reference.tables[name], check_exact=True)
+    assert total == pytest.approx(-float(reference.summary["totals"]["cost_J"]), rel=1e-9)
+
+
+def test_holding_rules_as_agents_give_compares_tables_exactly():
+    """The rules' runs through the env, on compare's seeds, are compare's runs: summary, waits and headways."""
+    from safestop.experiments.compare.run import compare, parse_policies
+
+    sc = small_corridor()
+    specs = parse_policies("no-control,forward-headway:measure_at=ready,two-way")
+    result = compare(sc, specs, runs=2, first_seed=5, duration_s=1800, workers=1, timing=False)
+    for spec in specs:
+        for record in result.runs(spec.label):
+            env = BusHoldingEnv(sc, duration_s=1800, plant_info=True)
+            agent = HoldingRuleAgent(spec.name, **dict(spec.params))
+            obs, info = env.reset(seed=record.seed)
+            done = False
+            while not done:
+                obs, _, terminated, truncated, info = env.step(agent(obs, info))
+                done = terminated or truncated
+            mine = env.result(agent.describe())
+            assert mine.summary == record.summary, (spec.label, record.seed)
+            pd.testing.assert_frame_equal(headway_table(mine.tables["departures"]), record.headways, check_exact=True)
+
+
+def test_the_parallel_holding_env_with_a_rule_per_bus_gives_the_same_tables():
+    sc = small_corridor()
+    single = BusHoldingEnv(sc, duration_s=1800, plant_info=True)
+    agent = HoldingRuleAgent("forward-headway")
+    obs, info = single.reset(seed=1)
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = single.step(agent(obs, info))
+        done = terminated or truncated
+    par = BusHoldingParallelEnv(sc, duration_s=1800, plant_info=True)
+    rule = HoldingRuleAgent("forward-headway")  # one rule serves every bus
+    obs, infos = par.reset(seed=1)
+    while par.agents:
+        assert par.state().shape == (len(par.possible_agents), len(FEATURES))
+        actions = {a: rule(obs[a], inf) if inf["deciding"] else np.zeros(1, np.float32) for a, inf in infos.items()}
+        obs, _, _, _, infos = par.step(actions)
+    for name in TABLES:
+        pd.testing.assert_frame_equal(par.result().tables[name], single.result().tables[name], check_exact=True)
+
+
+def test_the_headway_variance_reward_and_bad_holds():
+    env = BusHoldingEnv(small_corridor(), duration_s=1500, reward="headway_variance")
+    env.reset(seed=0)
+    rewards = [env.step(np.array([30.0], np.float32))[1] for _ in range(5)]
+    assert all(r <= 0 for r in rewards)
+    for bad in (np.array([-1.0]), np.array([np.nan]), "3", np.array([1.0, 2.0])):
+        with pytest.raises(ConfigError, match="must be one hold in seconds"):
+            env.step(bad)
+    with pytest.raises(FieldError, match="`reward` must be 'cost' or 'headway_variance'"):
+        BusHoldingEnv(small_corridor(), reward="mine")  # type: ignore[arg-type]
