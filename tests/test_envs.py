@@ -343,9 +343,9 @@ def test_the_env_takes_a_gtfs_import(gtfs_scenario):
 
 
 def test_bad_settings_are_one_line_config_errors():
-    with pytest.raises(ConfigError, match="bus must be a bus index from 0 to 3, got 4"):
+    with pytest.raises(ConfigError, match="`bus` must be a bus index from 0 to 3, got 4"):
         BusSpeedEnv("bellaire-4bus", bus=4)
-    with pytest.raises(ConfigError, match="reward must be 'total' or 'bus'"):
+    with pytest.raises(ConfigError, match="`reward` must be 'total' or 'bus'"):
         BusSpeedEnv("bellaire", reward="mine")  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="infeasible_action must be 'project' or 'raise'"):
         BusSpeedEnv("bellaire", infeasible_action="ignore")  # type: ignore[arg-type]
@@ -444,7 +444,8 @@ def test_rl_evaluate_bad_background_and_baselines_name_their_flags(tmp_path, cap
     from safestop.cli.main import main
 
     for argv, start in ((["--background", "nosuch"], "safestop: --background: unknown policy 'nosuch'"),
-                        (["--baselines", "nosuch"], "safestop: --baselines: unknown policy 'nosuch'")):
+                        (["--baselines", "nosuch"], "safestop: --baselines: unknown policy 'nosuch'"),
+                        (["--bus", "5"], "safestop: --bus must be a bus index from 0 to 0, got 5")):
         with pytest.raises(SystemExit) as exc:
             main(["rl", "evaluate", "--agent", "policy:baseline", "--runs", "2", "--duration", "10",
                   "--out", str(tmp_path / "e"), *argv])

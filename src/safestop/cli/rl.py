@@ -22,12 +22,11 @@ RL_FLAGS = {"agent": "--agent", "algo": "--algo", "label": "--label", "bus": "--
 
 
 def _flagged(exc: Exception) -> Exception:
-    """A library error worded with this command's flags (a one-line ConfigError without a field)."""
-    from safestop.cli.main import FLAGS
+    """A library error about a field of these commands, worded with its flag (main words the others)."""
     from safestop.errors import ConfigError, SafestopError
 
-    if isinstance(exc, SafestopError):
-        return ConfigError(exc.worded({**FLAGS, **RL_FLAGS}))
+    if isinstance(exc, SafestopError) and exc.field in RL_FLAGS:
+        return ConfigError(exc.worded(RL_FLAGS))
     return exc
 
 
@@ -106,7 +105,8 @@ def benchmark_command(
     out: Annotated[Path, typer.Option(help="output folder: new or empty, or an earlier output of this command "
                                       "with --overwrite")] = Path("out/rl-benchmark"),
     tasks: Annotated[str | None, typer.Option(help="tasks, comma-separated (default: every task)")] = None,
-    runs: Annotated[int | None, typer.Option(help="held-out seeds per agent, 2 to the task's 10 (default: all)")] = None,
+    runs: Annotated[int | None, typer.Option(help="held-out seeds per agent, 2 to the task's 10 "
+                                             "(default: all)")] = None,
     agents: Annotated[str | None, typer.Option(help="reference agents, comma-separated (default: all)")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite",
                                             help="replace an earlier output of this command in --out")] = False,
@@ -145,7 +145,7 @@ def benchmark_command(
     except SafestopError as exc:
         raise _flagged(exc) from None
     shown = Console()
-    for name, (scores, flag) in results.items():
+    for name, (scores, is_headline) in results.items():
         best = min(scores, key=lambda s: s.ci[0])
-        shown.print(f"{name:22s} headline {str(flag).lower():5s} best {best.agent} (J {best.ci[0]:,.0f})")
+        shown.print(f"{name:22s} headline {str(is_headline).lower():5s} best {best.agent} (J {best.ci[0]:,.0f})")
     shown.print(f"wrote {out}: scores.csv, runs.csv, report.md, report.html")

@@ -22,7 +22,7 @@ from gymnasium.wrappers import FlattenObservation
 from safestop.envs._bridge import PlantView
 from safestop.envs.episode import Episode, EpisodeConfig, InfeasibleMode
 from safestop.envs.observation import action_mask, action_space, check_action, observation_space, observe
-from safestop.errors import ConfigError, FieldError
+from safestop.errors import FieldError
 from safestop.model.randomness import check_seed
 from safestop.model.scenario import Scenario
 from safestop.plants.builtin import Plant
@@ -103,10 +103,10 @@ class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
         # PolicyAgent); off by default, so that a vector env's workers send back small infos.
         self.plant_info = bool(plant_info)
         if reward not in ("total", "bus"):
-            raise ConfigError(f"reward must be 'total' or 'bus', got {reward!r}")
+            raise FieldError("reward", f"must be 'total' or 'bus', got {reward!r}")
         n_buses = self.config.scenario.timetable.buses
         if isinstance(bus, bool) or not isinstance(bus, int) or not 0 <= bus < n_buses:
-            raise ConfigError(f"bus must be a bus index from 0 to {n_buses - 1}, got {bus!r}")
+            raise FieldError("bus", f"must be a bus index from 0 to {n_buses - 1}, got {bus!r}")
         self.bus = bus
         self.reward_kind = reward
         self._plant = self.config.make_plant()

@@ -1,0 +1,284 @@
+"""``safestop rl benchmark``: reference agents on every task's held-out seeds, scored on the paper's J.
+
+For a speed task the reference agents are: ``random`` (a uniform action every second, drawn from a
+generator seeded by the run's seed), every constant action (``constant-0`` slow down, ``constant-1``
+keep, ``constant-2`` speed up; refused actions projected, as an agent without a mask gets them),
+the timetable follower ``baseline``, and the look-ahead DP at 5 s (``dp-5s``) and for the whole trip
+(``dp-trip``). Every agent drives the task's environment (one bus among timetable followers, or
+every bus), so every row is the same problem on the same passengers (common random numbers).
+For the holding task: ``random`` and constant holds, no control and the holding rules.
+
+A task is a **headline** task when the best constant agent's mean J is at least 5% above the best
+DP's: there a policy must react to the state to score well. ``bellaire`` is a sanity task and never
+a headline.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from safestop.envs.agents import PolicyAgent
+from safestop.envs.tasks import Task, get_task, task_names
+from safestop.errors import FieldError
+from safestop.stats import mean_ci
+
+__all__ = ["HEADLINE_MARGIN", "Score", "benchmark", "reference_agents", "run_task_agent", "write_scores"]
+
+HEADLINE_MARGIN = 0.05  # the best constant agent at least 5% worse than the best DP
+SCORE_COLUMNS = ["task", "agent", "runs", "j_mean", "j_ci_low", "j_ci_high", "headline"]
+
+AgentFactory = Callable[[int], Any]  # seed -> a fresh agent for one run
+
+
+@dataclass(frozen=True)
+class Score:
+    """One agent's scores on one task: J per held-out seed, and its mean with a 95% interval."""
+
+    task: str
+    agent: str
+    kind: str  # random, constant, rule or dp
+    seeds: tuple[int, ...]
+    j: tuple[float, ...]
+
+    @property
+    def ci(self) -> tuple[float, float, float]:
+        return mean_ci(self.j)
+
+
+class _Constant:
+    def __init__(self, action: Any) -> None:
+        self.action = action
+
+    def __call__(self, observation: Any, info: Any) -> Any:
+        return self.action
+
+
+class _Random:
+    def __init__(self, seed: int, draw: Callable[[np.random.Generator], Any]) -> None:
+        self.rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0x52,)))
+        self.draw = draw
+
+    def __call__(self, observation: Any, info: Any) -> Any:
+        return self.draw(self.rng)
+
+
+CONSTANT_HOLDS_S = (0.0, 30.0, 60.0, 120.0)
+HOLDING_RULES = ("no-control", "forward-headway", "two-way", "self-coordinating", "schedule-holding")
+
+
+def _random_hold(rng: np.random.Generator) -> np.ndarray:
+    return np.array([rng.uniform(0.0, 120.0)], np.float32)
+
+
+def _random_speed(rng: np.random.Generator) -> int:
+    return int(rng.integers(3))
+
+
+def reference_agents(task: Task) -> dict[str, tuple[str, AgentFactory]]:
+    """The task's reference agents: label -> (kind, factory of a fresh agent for the run on a seed)."""
+    agents: dict[str, tuple[str, AgentFactory]]
+    if task.kind == "holding":
+        agents = {"random": ("random", partial(_Random, draw=_random_hold))}
+        for hold in CONSTANT_HOLDS_S:
+            agents[f"hold-{hold:g}s"] = ("constant", partial(_constant, np.array([hold], np.float32)))
+        for rule in HOLDING_RULES:
+            agents[rule] = ("rule", partial(_rule, rule))
+        return agents
+    agents = {"random": ("random", partial(_Random, draw=_random_speed))}
+    for action in range(3):
+        agents[f"constant-{action}"] = ("constant", partial(_constant, action))
+    agents["baseline"] = ("rule", partial(_policy, "baseline", {}))
+    agents["dp-5s"] = ("dp", partial(_policy, "lookahead", {"horizon_s": 5}))
+    agents["dp-trip"] = ("dp", partial(_policy, "lookahead", {"horizon_s": "trip"}))
+    return agents
+
+
+def _constant(action: Any, seed: int) -> _Constant:
+    return _Constant(action)
+
+
+def _rule(rule: str, seed: int) -> Any:
+    from safestop.envs.holding import HoldingRuleAgent
+
+    return HoldingRuleAgent(rule)
+
+
+def _policy(name: str, params: dict[str, Any], seed: int) -> PolicyAgent:
+    return PolicyAgent(name, **params)
+
+
+def make_task_env(task: Task, duration_s: int | None = None, plant_info: bool = True) -> Any:
+    """The task's environment (``duration_s`` overrides the task's horizon, for quick checks)."""
+    duration = task.duration_s if duration_s is None else duration_s
+    sc = task.scenario()
+    if task.kind == "speed":
+        from safestop.envs.bus_env import BusSpeedEnv
+
+        return BusSpeedEnv(sc, bus=task.bus, duration_s=duration, plant_info=plant_info)
+    if task.kind == "fleet":
+        from safestop.envs.parallel import BusSpeedParallelEnv
+
+        return BusSpeedParallelEnv(sc, duration_s=duration, plant_info=plant_info)
+    from safestop.envs.holding import BusHoldingEnv
+
+    return BusHoldingEnv(sc, duration_s=duration, plant_info=plant_info)
+
+
+def run_task_agent(env: Any, agent: Any, seed: int) -> float:
+    """Run ``agent`` for one episode of ``env`` on ``seed``; return the run's J (minus the sum of rewards on -J)."""
+    from safestop.envs.parallel import BusSpeedParallelEnv
+
+    if isinstance(env, BusSpeedParallelEnv):
+        obs, infos = env.reset(seed=seed)
+        while env.agents:
+            if isinstance(agent, PolicyAgent):
+                actions = agent.act_all(obs, infos)
+            else:
+                actions = {a: agent(obs[a], infos[a]) for a in env.agents}
+            obs, _, _, _, infos = env.step(actions)
+        return float(env.result().summary["totals"]["cost_J"])
+    obs, info = env.reset(seed=seed)
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(agent(obs, info))
+        done = terminated or truncated
+    return float(env.unwrapped.result().summary["totals"]["cost_J"])
+
+
+def headline(scores: Sequence[Score], task: Task) -> bool:
+    """Whether the best constant agent is at least :data:`HEADLINE_MARGIN` worse than the best DP (or rule).
+
+    On the holding task, where no DP drives the holding decision, the best holding rule stands in.
+    """
+    if task.sanity:
+        return False
+    best = {kind: min((s.ci[0] for s in scores if s.kind == kind), default=math.inf) for kind in ("constant", "dp")}
+    reference = best["dp"] if task.kind != "holding" else min(s.ci[0] for s in scores if s.kind == "rule")
+    return best["constant"] >= (1.0 + HEADLINE_MARGIN) * reference
+
+
+def benchmark(
+    tasks: Sequence[str] | None = None,
+    *,
+    runs: int | None = None,
+    agents: Sequence[str] | None = None,
+    duration_s: int | None = None,
+    progress: Callable[[str, str, int, int], None] | None = None,
+) -> dict[str, tuple[list[Score], bool]]:
+    """Score the reference agents on ``tasks`` (default all) over the first ``runs`` held-out seeds.
+
+    Returns, per task, the scores and the headline flag. ``agents`` keeps only those labels;
+    ``duration_s`` shortens every run (a check of the machinery, not a score).
+    """
+    names = list(tasks) if tasks else task_names()
+    chosen = [get_task(n) for n in names]
+    if runs is not None and (isinstance(runs, bool) or not isinstance(runs, int) or runs < 2):
+        raise FieldError("runs", f"must be at least 2 (a 95% confidence interval needs two), got {runs!r}")
+    out: dict[str, tuple[list[Score], bool]] = {}
+    for task in chosen:
+        seeds = list(task.eval_seeds)[: runs if runs is not None else None]
+        if runs is not None and runs > len(task.eval_seeds):
+            raise FieldError("runs", f"must be at most {len(task.eval_seeds)}, the held-out seeds of task "
+                                     f"{task.name!r}, got {runs}")
+        refs = reference_agents(task)
+        if agents is not None:
+            unknown = [a for a in agents if a not in refs]
+            if unknown and len(chosen) == 1:
+                raise FieldError("agents", f": unknown agent(s) {', '.join(unknown)} for task {task.name!r}; "
+                                           f"known: {', '.join(refs)}")
+            refs = {k: v for k, v in refs.items() if k in agents}
+        env = make_task_env(task, duration_s)
+        scores: list[Score] = []
+        total = len(refs) * len(seeds)
+        for label, (kind, factory) in refs.items():
+            js = []
+            for seed in seeds:
+                js.append(run_task_agent(env, factory(seed), seed))
+                if progress is not None:
+                    progress(task.name, label, len(scores) * len(seeds) + len(js), total)
+            scores.append(Score(task.name, label, kind, tuple(seeds), tuple(js)))
+        env.close()
+        out[task.name] = (scores, headline(scores, task))
+    return out
+
+
+def write_scores(results: dict[str, tuple[list[Score], bool]], folder: Path, command: str = "") -> None:
+    """``scores.csv`` (one row per task and agent), ``runs.csv`` (J per seed) and ``report.md``/``report.html``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with (folder / "scores.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(SCORE_COLUMNS)
+        for scores, flag in results.values():
+            for s in scores:
+                m, lo, hi = s.ci
+                w.writerow([s.task, s.agent, len(s.j), repr(m), repr(lo), repr(hi), str(flag).lower()])
+    with (folder / "runs.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["task", "agent", "seed", "j"])
+        for scores, _ in results.values():
+            for s in scores:
+                for seed, j in zip(s.seeds, s.j, strict=True):
+                    w.writerow([s.task, s.agent, seed, repr(j)])
+    md = _report_md(results, command)
+    (folder / "report.md").write_text(md)
+    (folder / "report.html").write_text(_report_html(results, command))
+
+
+def _report_md(results: dict[str, tuple[list[Score], bool]], command: str) -> str:
+    from safestop.envs.tasks import TASKS
+
+    lines = ["# RL benchmark: reference agents on held-out seeds", ""]
+    if command:
+        lines += [f"`{command}`", ""]
+    lines += [f"J is the paper's cost summed over a run (lower is better; an agent's return on reward -J is minus "
+              f"it); means over the held-out seeds with 95% Student-t intervals. A task is a headline task when "
+              f"the best constant agent is at least {HEADLINE_MARGIN:.0%} worse than the best DP "
+              f"(on the holding task: than the best holding rule).", ""]
+    for name, (scores, flag) in results.items():
+        task = TASKS[name]
+        best = min(s.ci[0] for s in scores)
+        tag = "sanity task" if task.sanity else ("headline task" if flag else "not a headline task")
+        lines += [f"## {name} ({tag})", "", f"{task.description}; {task.duration_s} s a run, seeds "
+                  f"{scores[0].seeds[0]}-{scores[0].seeds[-1]}.", "",
+                  "| agent | kind | J mean | 95% interval | vs best |", "| --- | --- | ---: | ---: | ---: |"]
+        for s in scores:
+            m, lo, hi = s.ci
+            lines.append(f"| {s.agent} | {s.kind} | {m:,.0f} | [{lo:,.0f}, {hi:,.0f}] | {100 * (m / best - 1):+.1f}% |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _report_html(results: dict[str, tuple[list[Score], bool]], command: str) -> str:
+    import html
+
+    parts = []
+    table: list[str] = []
+    for line in _report_md(results, command).splitlines():
+        if line.startswith("|"):
+            if not line.startswith("| ---"):
+                cells = [html.escape(c.strip()) for c in line.strip("|").split("|")]
+                tag = "th" if not table else "td"
+                table.append("<tr>" + "".join(f"<{tag}>{c}</{tag}>" for c in cells) + "</tr>")
+            continue
+        if table:
+            parts.append("<table>\n" + "\n".join(table) + "\n</table>")
+            table = []
+        if line.startswith("## "):
+            parts.append(f"<h2>{html.escape(line[3:])}</h2>")
+        elif line.startswith("# "):
+            parts.append(f"<h1>{html.escape(line[2:])}</h1>")
+        elif line:
+            parts.append(f"<p>{html.escape(line)}</p>")
+    if table:
+        parts.append("<table>\n" + "\n".join(table) + "\n</table>")
+    return ("<!doctype html><html><head><meta charset='utf-8'><title>safestop RL benchmark</title>"
+            "<style>td,th{padding:2px 8px;text-align:right}td:first-child{text-align:left}</style></head><body>\n"
+            + "\n".join(parts) + "\n</body></html>\n")
