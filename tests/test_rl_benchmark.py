@@ -66,7 +66,8 @@ def test_rl_benchmark_writes_scores_and_a_report_and_refuses_bad_flags(tmp_path,
     assert "<table>" in (out / "report.html").read_text()
     for argv, flag in ((["--tasks", "nosuch"], "--tasks"), (["--runs", "1"], "--runs"),
                        (["--runs", "11", "--tasks", "bellaire"], "--runs"),
-                       (["--tasks", "bellaire", "--agents", "nosuch"], "--agents")):
+                       (["--tasks", "bellaire", "--agents", "nosuch"], "--agents"),
+                       (["--tasks", "bellaire,corridor-35-holding", "--agents", "dp-5s,nosuch"], "--agents")):
         with pytest.raises(SystemExit) as exc:
             main(["rl", "benchmark", *argv, "--out", str(tmp_path / "bad")])
         assert exc.value.code == 2
@@ -85,16 +86,27 @@ def test_the_headline_flag_holds_for_every_headline_task_on_3_seeds(name):
 def test_the_headline_rule_best_constant_at_least_5_percent_above_the_best_dp():
     from safestop.envs.benchmark import Score, headline
 
-    def scores(task, **means):
-        kinds = {"constant-0": "constant", "constant-2": "constant", "dp-5s": "dp", "dp-trip": "dp",
-                 "no-control": "rule", "two-way": "rule", "hold-0s": "constant"}
-        return [Score(task, a, kinds[a], (1, 2), (m - 1.0, m + 1.0)) for a, m in means.items()]
+    def scores(task, drop=(), **means):
+        """Every reference agent of the task at J 1000, but those given, with a spread of one either side."""
+        return [Score(task.name, a, kind, (1, 2), (means.get(a.replace("-", "_"), 1000.0) - 1.0,
+                                                   means.get(a.replace("-", "_"), 1000.0) + 1.0))
+                for a, (kind, _) in reference_agents(task).items() if a not in drop]
 
     peak, holding, sanity = TASKS["bellaire-peak"], TASKS["corridor-35-holding"], TASKS["bellaire"]
-    assert headline(scores("bellaire-peak", **{"constant-0": 200.0, "constant-2": 105.0, "dp-5s": 120.0,
-                                               "dp-trip": 100.0}), peak)
-    assert not headline(scores("bellaire-peak", **{"constant-0": 200.0, "constant-2": 104.9, "dp-5s": 120.0,
-                                                   "dp-trip": 100.0}), peak)  # the best DP, not the 5-s one
-    assert not headline(scores("bellaire", **{"constant-2": 200.0, "dp-5s": 100.0}), sanity)  # never a headline
-    assert headline(scores("corridor-35-holding", **{"hold-0s": 110.0, "no-control": 110.0, "two-way": 100.0}),
-                    holding)  # the best holding rule stands in for the DP
+    assert headline(scores(peak, constant_2=105.0, dp_5s=120.0, dp_trip=100.0), peak)
+    assert not headline(scores(peak, constant_2=104.9, dp_5s=120.0, dp_trip=100.0), peak)  # the best DP counts
+    assert not headline(scores(peak, drop=("dp-trip",), constant_2=110.0, dp_5s=100.0), peak)  # a DP not run
+    assert not headline(scores(sanity, constant_2=200.0, dp_5s=100.0, dp_trip=100.0), sanity)  # never a headline
+    assert headline(scores(holding, two_way=100.0, hold_0s=110.0), holding)  # the best rule stands in for a DP
+    assert not headline(scores(holding, two_way=100.0, hold_30s=104.0), holding)
+
+
+def test_the_environments_and_the_benchmark_never_import_torch_or_stable_baselines3():
+    import subprocess
+    import sys
+
+    code = ("import sys, safestop.envs, safestop.envs.benchmark, safestop.envs.holding, safestop.envs.wrappers, "
+            "safestop.envs.render, safestop.envs.agents, safestop.cli.rl; "
+            "print(','.join(m for m in ('torch', 'stable_baselines3', 'sb3_contrib') if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == ""

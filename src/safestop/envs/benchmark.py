@@ -16,7 +16,6 @@ a headline.
 from __future__ import annotations
 
 import csv
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
@@ -158,11 +157,22 @@ def headline(scores: Sequence[Score], task: Task) -> bool:
 
     On the holding task, where no DP drives the holding decision, the best holding rule stands in.
     """
-    if task.sanity:
+    if task.sanity or not decidable(scores, task):
         return False
-    best = {kind: min((s.ci[0] for s in scores if s.kind == kind), default=math.inf) for kind in ("constant", "dp")}
-    reference = best["dp"] if task.kind != "holding" else min(s.ci[0] for s in scores if s.kind == "rule")
-    return best["constant"] >= (1.0 + HEADLINE_MARGIN) * reference
+    constant = min(s.ci[0] for s in scores if s.kind == "constant")
+    reference = min(s.ci[0] for s in scores if s.kind == _reference_kind(task))
+    return constant >= (1.0 + HEADLINE_MARGIN) * reference
+
+
+def _reference_kind(task: Task) -> str:
+    return "rule" if task.kind == "holding" else "dp"
+
+
+def decidable(scores: Sequence[Score], task: Task) -> bool:
+    """Whether ``scores`` hold every constant agent and every DP (or rule) of the task: the flag needs both."""
+    ran = {s.agent for s in scores}
+    refs = reference_agents(task)
+    return all(label in ran for label, (kind, _) in refs.items() if kind in ("constant", _reference_kind(task)))
 
 
 def benchmark(
@@ -182,18 +192,21 @@ def benchmark(
     chosen = [get_task(n) for n in names]
     if runs is not None and (isinstance(runs, bool) or not isinstance(runs, int) or runs < 2):
         raise FieldError("runs", f"must be at least 2 (a 95% confidence interval needs two), got {runs!r}")
-    out: dict[str, tuple[list[Score], bool]] = {}
-    for task in chosen:
-        seeds = list(task.eval_seeds)[: runs if runs is not None else None]
+    for task in chosen:  # every flag is checked before anything runs
         if runs is not None and runs > len(task.eval_seeds):
             raise FieldError("runs", f"must be at most {len(task.eval_seeds)}, the held-out seeds of task "
                                      f"{task.name!r}, got {runs}")
+    if agents is not None:
+        known = {label: None for task in chosen for label in reference_agents(task)}
+        unknown = [a for a in agents if a not in known]
+        if unknown:
+            raise FieldError("agents", f": unknown agent(s) {', '.join(unknown)} for task(s) "
+                                       f"{', '.join(t.name for t in chosen)}; known: {', '.join(known)}")
+    out: dict[str, tuple[list[Score], bool]] = {}
+    for task in chosen:
+        seeds = list(task.eval_seeds)[: runs if runs is not None else None]
         refs = reference_agents(task)
         if agents is not None:
-            unknown = [a for a in agents if a not in refs]
-            if unknown and len(chosen) == 1:
-                raise FieldError("agents", f": unknown agent(s) {', '.join(unknown)} for task {task.name!r}; "
-                                           f"known: {', '.join(refs)}")
             refs = {k: v for k, v in refs.items() if k in agents}
         env = make_task_env(task, duration_s)
         scores: list[Score] = []
@@ -245,7 +258,9 @@ def _report_md(results: dict[str, tuple[list[Score], bool]], command: str) -> st
     for name, (scores, flag) in results.items():
         task = TASKS[name]
         best = min(s.ci[0] for s in scores)
-        tag = "sanity task" if task.sanity else ("headline task" if flag else "not a headline task")
+        tag = "sanity task" if task.sanity else ("headline task" if flag else "not a headline task"
+                                                 if decidable(scores, task) else "headline not determined: "
+                                                 "not every constant and DP ran")
         lines += [f"## {name} ({tag})", "", f"{task.description}; {task.duration_s} s a run, seeds "
                   f"{scores[0].seeds[0]}-{scores[0].seeds[-1]}.", "",
                   "| agent | kind | J mean | 95% interval | vs best |", "| --- | --- | ---: | ---: | ---: |"]
