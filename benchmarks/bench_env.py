@@ -62,7 +62,8 @@ def parallel_steps_per_s(env: BusSpeedParallelEnv, episodes: int) -> tuple[float
     return steps / (time.perf_counter() - start), steps / (time.process_time() - cpu)
 
 
-def vector_steps_per_s(kind: str, n_envs: int, episodes: int, flat: bool = False) -> tuple[float, float]:
+def vector_steps_per_s(kind: str, n_envs: int, episodes: int, flat: bool = False,
+                       step_info: str = "full") -> tuple[float, float]:
     """Env-steps a second of a vector of ``n_envs`` bellaire envs (``sync`` or ``async``), ``episodes`` hours each.
 
     The CPU figure counts this process only: the async workers' CPU time is in other processes.
@@ -70,7 +71,8 @@ def vector_steps_per_s(kind: str, n_envs: int, episodes: int, flat: bool = False
     from gymnasium.vector import AsyncVectorEnv, SyncVectorEnv
 
     cls = AsyncVectorEnv if kind == "async" else SyncVectorEnv
-    build = (lambda: make_flat(scenario="bellaire")) if flat else (lambda: BusSpeedEnv("bellaire"))
+    build = ((lambda: make_flat(scenario="bellaire", step_info=step_info)) if flat
+             else (lambda: BusSpeedEnv("bellaire", step_info=step_info)))
     vec = cls([build for _ in range(n_envs)])
     vec.reset(seed=0)
     vec.action_space.seed(0)
@@ -130,6 +132,12 @@ def main() -> None:
         "single BusSpeedFlat (env-steps)": lambda: env_steps_per_s(make_flat(scenario="bellaire"), args.episodes),
         f"SyncVectorEnv x {n}, flat (env-steps)": lambda: vector_steps_per_s("sync", n, args.episodes, True),
         f"AsyncVectorEnv x {n}, flat (env-steps)": lambda: vector_steps_per_s("async", n, args.episodes, True),
+        "single BusSpeedFlat, step_info='mask' (env-steps)": lambda: env_steps_per_s(
+            make_flat(scenario="bellaire", step_info="mask"), args.episodes),
+        f"SyncVectorEnv x {n}, flat, mask (env-steps)": lambda: vector_steps_per_s("sync", n, args.episodes, True,
+                                                                                  "mask"),
+        f"AsyncVectorEnv x {n}, flat, mask (env-steps)": lambda: vector_steps_per_s("async", n, args.episodes, True,
+                                                                                   "mask"),
     }
     cases = vector if args.only_vector else {**cases, **vector}
     wall: dict[str, float] = {}
@@ -141,8 +149,10 @@ def main() -> None:
         wall[label] = statistics.median(r[0] for r in rates)
         cpu[label] = statistics.median(r[1] for r in rates)
         print(f"{label:52s} {wall[label]:>12,.0f} {cpu[label]:>12,.0f}  steps/s   (load {os.getloadavg()[0]:.2f})")
-    for kind in ("Dict", "flat"):
-        single = wall["single BusSpeedEnv, Dict (env-steps)" if kind == "Dict" else "single BusSpeedFlat (env-steps)"]
+    singles = {"Dict": "single BusSpeedEnv, Dict (env-steps)", "flat": "single BusSpeedFlat (env-steps)",
+               "flat, mask": "single BusSpeedFlat, step_info='mask' (env-steps)"}
+    for kind, single_label in singles.items():
+        single = wall[single_label]
         sync, asyn = wall[f"SyncVectorEnv x {n}, {kind} (env-steps)"], wall[f"AsyncVectorEnv x {n}, {kind} (env-steps)"]
         print(f"{kind}: env-steps per wall second over one env's: sync x {n} {sync / single:.2f}, "
               f"async x {n} {asyn / single:.2f} (target for async: at least 1)")

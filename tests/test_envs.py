@@ -579,3 +579,17 @@ def test_an_agents_prepare_runs_before_the_episodes_and_is_not_a_decision(tmp_pa
                       out=tmp_path / "eval")
     decisions = result.runs("slow_to_load")[0].summary["decisions"]
     assert decisions["count"] == 60 and decisions["max_ms"] < 100, decisions
+
+
+def test_step_info_mask_keeps_only_the_mask_and_the_same_run():
+    full, lean = BusSpeedEnv("bellaire", duration_s=200), BusSpeedEnv("bellaire", duration_s=200, step_info="mask")
+    full.reset(seed=4)
+    lean.reset(seed=4)
+    for k in range(200):
+        _, reward_f, _, _, info_f = full.step(k % 3)
+        _, reward_l, _, _, info_l = lean.step(k % 3)
+        assert list(info_l) == ["action_mask"] and np.array_equal(info_f["action_mask"], info_l["action_mask"])
+        assert reward_f == reward_l
+    assert_same_tables(full.result(), lean.result())
+    with pytest.raises(ConfigError, match="`step_info` must be 'full' or 'mask'"):
+        BusSpeedEnv("bellaire", step_info="none")

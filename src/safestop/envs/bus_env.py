@@ -91,6 +91,7 @@ class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
         record_timing: bool = False,
         plant_info: bool = False,
         render_mode: str | None = None,
+        step_info: Literal["full", "mask"] = "full",
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise FieldError("render_mode", f"must be None or 'rgb_array' (the time-space diagram so far), "
@@ -102,6 +103,11 @@ class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
         # The plant view is for agents that decide on the whole state (the DP, the holding rules,
         # PolicyAgent); off by default, so that a vector env's workers send back small infos.
         self.plant_info = bool(plant_info)
+        if step_info not in ("full", "mask"):
+            raise FieldError("step_info", f"must be 'full' or 'mask', got {step_info!r}")
+        # "mask": a step's info is the action mask alone; a vector env merges every info key of every
+        # env every step in the main process, which costs more than the step itself
+        self.step_info = step_info
         if reward not in ("total", "bus"):
             raise FieldError("reward", f"must be 'total' or 'bus', got {reward!r}")
         n_buses = self.config.scenario.timetable.buses
@@ -148,6 +154,9 @@ class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
         truncated = not terminated and ep.over
         self._finished = terminated or truncated
         state = ep.state
+        if self.step_info == "mask":
+            return (observe(self.model, state, h), float(reward), terminated, truncated,
+                    {"action_mask": action_mask(self.model, state, h)})
         info = {
             "t_s": ep.t_s,
             "bus": h,
