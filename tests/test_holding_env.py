@@ -118,3 +118,19 @@ def test_the_headway_variance_reward_and_bad_holds():
             env.step(bad)
     with pytest.raises(FieldError, match="`reward` must be 'cost' or 'headway_variance'"):
         BusHoldingEnv(small_corridor(), reward="mine")  # type: ignore[arg-type]
+
+
+def test_render_and_a_bad_render_mode_in_the_holding_and_parallel_envs():
+    from safestop.envs.parallel import BusSpeedParallelEnv
+
+    env = BusHoldingEnv(small_corridor(), duration_s=900, render_mode="rgb_array")
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(np.array([10.0], np.float32))
+    assert env.render().dtype == np.uint8
+    par = BusSpeedParallelEnv("bellaire-4bus", duration_s=30, render_mode="rgb_array")
+    par.reset(seed=0)
+    assert par.render().shape[2] == 3
+    for make in (BusHoldingEnv, BusHoldingParallelEnv, BusSpeedParallelEnv):
+        with pytest.raises(ConfigError, match="`render_mode` must be None or 'rgb_array'"):
+            make(render_mode="human")

@@ -22,6 +22,7 @@ from gymnasium.wrappers import FlattenObservation
 from safestop.envs._bridge import PlantView
 from safestop.envs.episode import Episode, EpisodeConfig, InfeasibleMode
 from safestop.envs.observation import action_mask, action_space, check_action, observation_space, observe
+from safestop.envs.render import check_render_mode
 from safestop.errors import FieldError
 from safestop.model.randomness import check_seed
 from safestop.model.scenario import Scenario
@@ -93,10 +94,7 @@ class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
         render_mode: str | None = None,
         step_info: Literal["full", "mask"] = "full",
     ) -> None:
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise FieldError("render_mode", f"must be None or 'rgb_array' (the time-space diagram so far), "
-                                            f"got {render_mode!r}")
-        self.render_mode = render_mode
+        self.render_mode = check_render_mode(render_mode)
         self.config = EpisodeConfig(scenario, backend=backend, traffic=traffic, duration_s=duration_s,
                                     background=background, operating_mode=operating_mode,
                                     infeasible_action=infeasible_action, record_timing=record_timing)

@@ -31,6 +31,7 @@ from pettingzoo import ParallelEnv
 from safestop.envs._bridge import PlantView, bus_done
 from safestop.envs.bus_env import EpisodeSeeds
 from safestop.envs.episode import Episode, EpisodeConfig
+from safestop.envs.render import check_render_mode
 from safestop.errors import ConfigError, FieldError
 from safestop.model.plant import DWELL, MOVE, PlantModel, PlantState
 from safestop.model.scenario import Scenario
@@ -178,10 +179,12 @@ def _check_hold(action: object, cap: float, who: str = "action") -> float:
 class BusHoldingEnv(gym.Env[np.ndarray, np.ndarray]):
     """Every bus's hold at each stop departure, one decision a step (see the module docstring)."""
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(self, scenario: Scenario | str = "corridor-35", *, duration_s: int | None = None,
-                 reward: RewardKind = "cost", cruise_level: float = 1.0, plant_info: bool = False) -> None:
+                 reward: RewardKind = "cost", cruise_level: float = 1.0, plant_info: bool = False,
+                 render_mode: str | None = None) -> None:
+        self.render_mode = check_render_mode(render_mode)
         self.config = EpisodeConfig(scenario, duration_s=duration_s, operating_mode="headway")
         if reward not in ("cost", "headway_variance"):
             raise FieldError("reward", f"must be 'cost' or 'headway_variance', got {reward!r}")
@@ -241,6 +244,16 @@ class BusHoldingEnv(gym.Env[np.ndarray, np.ndarray]):
         obs, info = self._decision({"hold_s": hold})
         return obs, float(reward), terminated, truncated, info
 
+    def render(self) -> np.ndarray | None:
+        """``rgb_array``: the time-space diagram of the episode so far."""
+        if self.render_mode is None:
+            return None
+        if self._run is None:
+            raise ResetNeeded("call reset() before render()")
+        from safestop.envs.render import time_space_rgb
+
+        return time_space_rgb(self._run.ep)
+
     def result(self, policy: dict[str, Any] | None = None) -> RunResult:
         if self._run is None:
             raise ResetNeeded("call reset() and run an episode before result()")
@@ -260,12 +273,14 @@ class BusHoldingParallelEnv(ParallelEnv[str, np.ndarray, np.ndarray]):  # type: 
     variance), the fleet's cost.
     """
 
-    metadata: dict[str, Any] = {"name": "safestop_bus_holding_v0", "render_modes": []}
+    metadata: dict[str, Any] = {"name": "safestop_bus_holding_v0", "render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(self, scenario: Scenario | str = "corridor-35", *, duration_s: int | None = None,
-                 reward: RewardKind = "cost", cruise_level: float = 1.0, plant_info: bool = False) -> None:
+                 reward: RewardKind = "cost", cruise_level: float = 1.0, plant_info: bool = False,
+                 render_mode: str | None = None) -> None:
         self._single = BusHoldingEnv(scenario, duration_s=duration_s, reward=reward, cruise_level=cruise_level,
-                                     plant_info=plant_info)
+                                     plant_info=plant_info, render_mode=render_mode)
+        self.render_mode = self._single.render_mode
         self.model = self._single.model
         self.possible_agents = [f"bus_{h}" for h in range(self.model.n_buses)]
         self.agents: list[str] = []
@@ -338,6 +353,9 @@ class BusHoldingParallelEnv(ParallelEnv[str, np.ndarray, np.ndarray]):  # type: 
         if run is None:
             raise ResetNeeded("call reset() before state()")
         return np.stack([run.observe(h) for h in range(run.model.n_buses)])
+
+    def render(self) -> np.ndarray | None:
+        return self._single.render()
 
     def result(self, policy: dict[str, Any] | None = None) -> RunResult:
         return self._single.result(policy)

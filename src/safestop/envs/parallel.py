@@ -31,6 +31,7 @@ from safestop.envs.observation import (
     observation_space,
     observe,
 )
+from safestop.envs.render import check_render_mode
 from safestop.model.randomness import check_seed
 from safestop.model.scenario import Scenario
 from safestop.policies import Policy
@@ -47,7 +48,7 @@ def agent_name(bus: int) -> str:
 class BusSpeedParallelEnv(ParallelEnv[str, dict[str, Any], int]):  # type: ignore[misc]  # pettingzoo is untyped
     """Every bus of a safestop scenario as an agent (see the module docstring)."""
 
-    metadata: dict[str, Any] = {"name": "safestop_bus_speed_v0", "render_modes": []}
+    metadata: dict[str, Any] = {"name": "safestop_bus_speed_v0", "render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(
         self,
@@ -62,7 +63,9 @@ class BusSpeedParallelEnv(ParallelEnv[str, dict[str, Any], int]):  # type: ignor
         record_timing: bool = False,
         background: str | Policy = "baseline",
         plant_info: bool = False,
+        render_mode: str | None = None,
     ) -> None:
+        self.render_mode = check_render_mode(render_mode)
         self.config = EpisodeConfig(scenario, backend=backend, traffic=traffic, duration_s=duration_s,
                                     background=background, operating_mode=operating_mode,
                                     infeasible_action=infeasible_action, record_timing=record_timing)
@@ -149,6 +152,16 @@ class BusSpeedParallelEnv(ParallelEnv[str, dict[str, Any], int]):  # type: ignor
                 infos[a]["plant"] = view
         self.agents = [a for a in live if not (terms[a] or truncs[a])]
         return obs, rewards, terms, truncs, infos
+
+    def render(self) -> np.ndarray | None:
+        """``rgb_array``: the time-space diagram of the episode so far (every bus, none drawn thicker)."""
+        if self.render_mode is None:
+            return None
+        if self._episode is None:
+            raise ResetNeeded("call reset() before render()")
+        from safestop.envs.render import time_space_rgb
+
+        return time_space_rgb(self._episode)
 
     def state(self) -> np.ndarray:
         """The global state: every bus's observation flattened (Gymnasium's layout), one after another.

@@ -5,8 +5,19 @@ from __future__ import annotations
 import numpy as np
 
 from safestop.envs.episode import Episode
+from safestop.errors import FieldError
 
-__all__ = ["time_space_rgb"]
+__all__ = ["RENDER_MODES", "check_render_mode", "time_space_rgb"]
+
+RENDER_MODES = ["rgb_array"]
+
+
+def check_render_mode(render_mode: str | None) -> str | None:
+    """``render_mode`` if it is None or ``"rgb_array"``, else a :class:`FieldError` naming ``render_mode``."""
+    if render_mode is not None and render_mode not in RENDER_MODES:
+        raise FieldError("render_mode", f"must be None or 'rgb_array' (the time-space diagram so far), "
+                                        f"got {render_mode!r}")
+    return render_mode
 
 
 def time_space_rgb(episode: Episode, bus: int | None = None, size_px: tuple[int, int] = (640, 360)) -> np.ndarray:
