@@ -12,8 +12,10 @@ and scored on ``eval_seeds`` is scored as they are.
 - ``bellaire-4bus``: every bus an agent (the PettingZoo env), the paper's loop with 4 buses.
 - ``cairns-112``: a real route, TransLink Cairns route 112 (a 21.2 km loop of 19 stops imported
   from the shipped GTFS feed, 07:00-09:00 on 2014-05-26), one bus.
-- ``corridor-35-holding``: the EXACT testbed's corridor in headway mode, the holding environment
-  (``safestop/BusHolding-v0``): every bus decides how long to hold at each stop departure.
+- ``corridor-35-holding``: the first hour of the EXACT testbed's corridor in headway mode, the
+  holding environment (``safestop/BusHolding-v0``): every bus decides how long to hold at each stop
+  departure. An hour, not the corridor's four: a 4-hour run of the holding env costs minutes on a
+  busy machine (48 buses, a decision at every stop).
 """
 
 from __future__ import annotations
@@ -75,8 +77,9 @@ TASKS: dict[str, Task] = {
              "every bus of the 4-bus loop an agent (PettingZoo)"),
         Task("cairns-112", "speed", _shipped("cairns-112"), 9360, TRAIN, EVAL,
              "a real route: Cairns 112, a 21.2 km loop of 19 stops from the shipped GTFS feed, one bus"),
-        Task("corridor-35-holding", "holding", lambda: builtin_scenario("corridor-35"), 14400, TRAIN, EVAL,
-             "the EXACT testbed's corridor: every bus decides its hold at each stop departure"),
+        Task("corridor-35-holding", "holding", lambda: builtin_scenario("corridor-35"), 3600, TRAIN, EVAL,
+             "the first hour of the EXACT testbed's corridor: every bus decides its hold at each stop "
+             "departure"),
     )
 }
 
