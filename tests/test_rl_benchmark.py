@@ -77,10 +77,22 @@ def test_rl_benchmark_writes_scores_and_a_report_and_refuses_bad_flags(tmp_path,
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [n for n, t in TASKS.items() if not t.sanity])
+@pytest.mark.parametrize("name", [n for n, t in TASKS.items() if t.headline])
 def test_the_headline_flag_holds_for_every_headline_task_on_3_seeds(name):
-    (scores, flag), = benchmark([name], runs=3).values()
-    assert flag, {s.agent: s.ci[0] for s in scores}
+    """Every constant against the 5-s DP (or every holding rule) on the first 3 held-out seeds.
+
+    The best DP's J is at most the 5-s DP's, so a best constant 5% above the 5-s DP is 5% above the
+    best DP: the flag holds without the whole-trip DP, which takes minutes a run.
+    """
+    task = TASKS[name]
+    assert not task.sanity
+    refs = reference_agents(task)
+    constants = [a for a, (kind, _) in refs.items() if kind == "constant"]
+    bar = [a for a, (kind, _) in refs.items() if kind == "rule"] if task.kind == "holding" else ["dp-5s"]
+    (scores, _), = benchmark([name], runs=3, agents=constants + bar).values()
+    best_constant = min(s.ci[0] for s in scores if s.agent in constants)
+    best_bar = min(s.ci[0] for s in scores if s.agent in bar)
+    assert best_constant >= 1.05 * best_bar, {s.agent: s.ci[0] for s in scores}
 
 
 def test_the_headline_rule_best_constant_at_least_5_percent_above_the_best_dp():

@@ -95,8 +95,9 @@ def reference_agents(task: Task) -> dict[str, tuple[str, AgentFactory]]:
     for action in range(3):
         agents[f"constant-{action}"] = ("constant", partial(_constant, action))
     agents["baseline"] = ("rule", partial(_policy, "baseline", {}))
-    agents["dp-5s"] = ("dp", partial(_policy, "lookahead", {"horizon_s": 5}))
-    agents["dp-trip"] = ("dp", partial(_policy, "lookahead", {"horizon_s": "trip"}))
+    dp = "lookahead-headway" if task.operating_mode == "headway" else "lookahead"
+    agents["dp-5s"] = ("dp", partial(_policy, dp, {"horizon_s": 5}))
+    agents["dp-trip"] = ("dp", partial(_policy, dp, {"horizon_s": "trip"}))
     return agents
 
 
@@ -121,11 +122,12 @@ def make_task_env(task: Task, duration_s: int | None = None, plant_info: bool = 
     if task.kind == "speed":
         from safestop.envs.bus_env import BusSpeedEnv
 
-        return BusSpeedEnv(sc, bus=task.bus, duration_s=duration, plant_info=plant_info)
+        return BusSpeedEnv(sc, bus=task.bus, duration_s=duration, plant_info=plant_info,
+                           operating_mode=task.operating_mode)
     if task.kind == "fleet":
         from safestop.envs.parallel import BusSpeedParallelEnv
 
-        return BusSpeedParallelEnv(sc, duration_s=duration, plant_info=plant_info)
+        return BusSpeedParallelEnv(sc, duration_s=duration, plant_info=plant_info, operating_mode=task.operating_mode)
     from safestop.envs.holding import BusHoldingEnv
 
     return BusHoldingEnv(sc, duration_s=duration, plant_info=plant_info)

@@ -9,6 +9,9 @@ and scored on ``eval_seeds`` is scored as they are.
   projection of refused actions "always speed up" is close to the whole-trip DP there.
 - ``bellaire-peak``: one bus (bus 0) of four through a peak hour (demand doubles, traffic drawn per
   trip); the other three follow the timetable.
+- ``bellaire-peak-headway``: the same in headway mode: the agent also decides when bus 0 leaves
+  each street stop (from the moment its riders are off to the hold cap), so "always speed up"
+  leaves every stop at once.
 - ``bellaire-4bus``: every bus an agent (the PettingZoo env), the paper's loop with 4 buses.
 - ``cairns-112``: a real route, TransLink Cairns route 112 (a 21.2 km loop of 19 stops imported
   from the shipped GTFS feed, 07:00-09:00 on 2014-05-26), one bus.
@@ -57,6 +60,8 @@ class Task:
     description: str
     sanity: bool = False  # kept to check the machinery; never a headline task
     bus: int = 0
+    operating_mode: str | None = None  # "headway": the agent also decides when to leave each stop
+    headline: bool = False  # measured a headline task (docs/rl.md); tests/test_rl_benchmark.py checks it
 
     def scenario(self) -> Scenario:
         """The task's scenario (built on each call: a shipped file is read, a built-in one made)."""
@@ -73,6 +78,9 @@ TASKS: dict[str, Task] = {
         Task("bellaire-peak", "speed", lambda: builtin_scenario("bellaire-peak"), 5400, TRAIN, EVAL,
              "bus 0 of 4 through a peak hour (demand doubles from 20 to 50 min, lognormal traffic), "
              "the others on the timetable"),
+        Task("bellaire-peak-headway", "speed", lambda: builtin_scenario("bellaire-peak"), 5400, TRAIN, EVAL,
+             "bellaire-peak in headway mode: bus 0 also decides when to leave each stop (within the holding "
+             "window), the others on the timetable", operating_mode="headway"),
         Task("bellaire-4bus", "fleet", lambda: builtin_scenario("bellaire-4bus"), 3600, TRAIN, EVAL,
              "every bus of the 4-bus loop an agent (PettingZoo)"),
         Task("cairns-112", "speed", _shipped("cairns-112"), 9360, TRAIN, EVAL,
