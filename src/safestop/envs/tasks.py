@@ -80,7 +80,7 @@ TASKS: dict[str, Task] = {
              "the others on the timetable"),
         Task("bellaire-peak-headway", "speed", lambda: builtin_scenario("bellaire-peak"), 5400, TRAIN, EVAL,
              "bellaire-peak in headway mode: bus 0 also decides when to leave each stop (within the holding "
-             "window), the others on the timetable", operating_mode="headway"),
+             "window), the others on the timetable", operating_mode="headway", headline=True),
         Task("bellaire-4bus", "fleet", lambda: builtin_scenario("bellaire-4bus"), 3600, TRAIN, EVAL,
              "every bus of the 4-bus loop an agent (PettingZoo)"),
         Task("cairns-112", "speed", _shipped("cairns-112"), 9360, TRAIN, EVAL,
