@@ -16,7 +16,8 @@ report the estimator takes, in this order of trust:
   (the expected queue at departure) less the expected alighting of the scenario's rule (the paper's
   mean draw, the stop's share, or the OD table's expected share) at every stop since the depot;
 * queues: the last posted count, or 0 at the last estimated departure, whichever is later, plus
-  the scenario demand's expected batches since then.
+  the scenario demand's expected batches since then, less what a bus dwelling there has boarded
+  since it arrived (or since the count) at the scenario's mean boarding rate.
 docs/serve.md gives the errors of each on simulated feeds.
 """
 
@@ -25,6 +26,8 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from safestop.model import rules
 from safestop.model.plant import PlantModel
@@ -99,6 +102,9 @@ class RouteEstimator:
     trip_ids: list[str]
     tracks: dict[int, Track] = field(default_factory=dict)
     pending_onboard: dict[str, tuple[int, int]] = field(default_factory=dict)
+    # GPS fixes projected onto the shape ahead of their reports, all of a message's at once: (lat, lon,
+    # predicted loop position) -> (loop position, offset); what :meth:`update` finds here it takes
+    projected: dict[tuple[float, float, float], tuple[float, float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         m = self.model
@@ -165,6 +171,23 @@ class RouteEstimator:
         step = level * self.model.lam * self.factor_mps
         return min(pos + (t_s - t0) * step, self.zone_start(track.leg))
 
+    def predicted(self, bus: int, t_s: int) -> float:
+        """Where a report of ``bus`` at ``t_s`` is expected: dead reckoned from its track, else its schedule."""
+        prev = self.tracks.get(bus)
+        return self.predict(prev, t_s) if prev is not None else self.model.desired_position(bus, t_s)
+
+    def project_ahead(self, fixes: list[tuple[float, float, int, int]]) -> None:
+        """Project the GPS fixes ``(lat, lon, bus, t_s)`` of a message in one pass (see :attr:`projected`)."""
+        if not fixes:
+            return
+        loop = self.model.loop_m
+        near = [self.predicted(bus, t_s) % loop for _, _, bus, t_s in fixes]
+        lat = np.array([f[0] for f in fixes])
+        lon = np.array([f[1] for f in fixes])
+        for (la, lo, _, _), n, got in zip(fixes, near, self.shape.project_many(lat, lon, np.array(near)),
+                                          strict=True):
+            self.projected[(la, lo, n)] = got
+
     def advised(self, track: Track, t_s: int, position_m: float, level: int) -> None:
         """The bus was advised ``level`` at ``t_s`` from ``position_m``: dead reckoning follows the advice."""
         if track.mode == DWELL or level < 1:
@@ -185,14 +208,18 @@ class RouteEstimator:
         if prev is not None and t_s < prev.t_s:
             raise Rejected("out_of_order")  # another vehicle reported this block later already
         lo, hi = ordinal * s, (ordinal + 1) * s  # the legs of this trip
-        pred = self.predict(prev, t_s) if prev is not None else m.desired_position(bus, t_s)
+        pred = self.predicted(bus, t_s)
         offset = 0.0
         raw = math.nan
         seq_leg = self.sequence_leg(ordinal, report.stop_sequence) if report.stop_sequence is not None else None
         if report.odometer_m is not None:
+            if not self.zone_start(lo) - loop <= report.odometer_m <= self.zone_start(hi) + loop:
+                raise Rejected("bad_odometer")  # a loop or more off the trip it reports: not clamped onto it
             pos, source = report.odometer_m, "odometer"
         elif report.latitude is not None and report.longitude is not None:
-            x, offset = self.shape.project(report.latitude, report.longitude, near_m=pred % loop)
+            got = self.projected.pop((report.latitude, report.longitude, pred % loop), None)
+            x, offset = got if got is not None else self.shape.project(report.latitude, report.longitude,
+                                                                        near_m=pred % loop)
             if offset > MAX_OFF_ROUTE_M:
                 raise Rejected("off_route")
             base = ordinal * loop + x
@@ -292,7 +319,7 @@ class RouteEstimator:
             return onboard, at  # a count newer than the change seen
         m = self.model
         if prev.mode == DWELL and (leg > prev.leg or not dwelling):  # departed: the queue boarded
-            onboard = min(m.capacity, onboard + self.queue(prev.leg % self.n_stops, event_t))
+            onboard = min(m.capacity, onboard + self.queue(prev.leg % self.n_stops, event_t, drain=False))
             at = event_t
         if dwelling and (prev.leg != leg or prev.mode != DWELL):  # arrived
             stop = leg % self.n_stops
@@ -328,15 +355,37 @@ class RouteEstimator:
         else:
             self.pending_onboard[vehicle_id] = (t_s, onboard)
 
-    def queue(self, stop: int, t_s: int) -> int:
-        """Expected waiting passengers at ``stop`` at the start of second ``t_s`` (whole passengers)."""
+    def queue(self, stop: int, t_s: int, drain: bool = True) -> int:
+        """Expected waiting passengers at ``stop`` at the start of second ``t_s`` (whole passengers).
+
+        With ``drain``, less the riders the buses dwelling there have boarded since they arrived (or
+        since the last count, if later) at the scenario's mean boarding rate, as far as they have room.
+        """
         q = self.queues[stop]
         if q.count_t_s >= q.departure_t_s and q.count_t_s >= 0:
             base, since = q.count, q.count_t_s
         else:
             base, since = 0, q.departure_t_s
+        if since > t_s:  # a count taken after the second asked about: it is the best known
+            return base
         expected = self._expected_until(stop, t_s) - (self._expected_until(stop, since) if since >= 0 else 0.0)
-        return int(base + math.floor(expected + 0.5))
+        waiting = int(base + math.floor(expected + 0.5))
+        if drain and waiting > 0:
+            waiting = max(0, waiting - self._boarded_since(stop, t_s, since))
+        return waiting
+
+    def _boarded_since(self, stop: int, t_s: int, since: int) -> int:
+        """Riders the buses dwelling at ``stop`` boarded from their arrival (or ``since``) to ``t_s``."""
+        m = self.model
+        boarded = 0
+        for tr in self.tracks.values():
+            if tr.mode != DWELL or tr.leg % self.n_stops != stop:
+                continue
+            start = max(tr.arrival_s, since)
+            if t_s > start:
+                room = max(0, m.capacity - tr.onboard)
+                boarded += min(room, math.floor((t_s - start) * m.board_rate + 1e-9))
+        return boarded
 
     def _expected_until(self, stop: int, t_s: int) -> float:
         """Expected passengers of every batch at ``stop`` from second 0 to ``t_s`` (a running sum, grown on demand)."""
