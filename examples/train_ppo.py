@@ -3,7 +3,7 @@ r"""Train PPO on a headline RL task for a few minutes and score it beside the co
 Needs the ``sb3`` extra (``pip install "safestop[sb3]"``; Stable-Baselines3 and torch, a CPU build
 is enough). Run from the repository's root::
 
-    python examples/train_ppo.py --task bellaire-peak --minutes 8 --runs 3 --out out/rl-ppo
+    python examples/train_ppo.py --task bellaire-peak-headway --minutes 10 --runs 3 --out out/rl-ppo
 
 It trains on the task's one-bus environment with the observation flattened and scaled
 (:class:`safestop.envs.wrappers.ScaleObservation`: fixed scales from the scenario, the same in
@@ -14,10 +14,11 @@ reference agents, and prints one table: PPO, random, every constant action, the 
 DPs at 5 s and for the whole trip. ``--scores`` takes the reference rows from an earlier
 ``safestop rl benchmark`` output's ``scores.csv`` (the DP for the whole trip is slow to run again).
 
-The saved agent can be evaluated again from the command line through :func:`agent` below::
+The saved agent is scored again with ``--evaluate-only``. On a schedule-mode task (``--task
+bellaire-peak``) it also runs from the command line through :data:`agent` below::
 
-    SAFESTOP_AGENT_DIR=out/rl-ppo PYTHONPATH=examples \
-        safestop rl evaluate --agent train_ppo:agent --scenario bellaire-peak --runs 10 --seed 1000000 --out out/rl-eval
+    SAFESTOP_TASK=bellaire-peak SAFESTOP_AGENT_DIR=out/rl-ppo PYTHONPATH=examples \
+        safestop rl evaluate --agent train_ppo:agent --scenario bellaire-peak --runs 10 --seed 1000000
 """
 
 from __future__ import annotations
@@ -57,7 +58,8 @@ class ScaledAgent:
         if self.model is None:
             self.model = PPO.load(self.folder / "ppo.zip", device="cpu")
             self._scale = ScaleObservation(make_flat(scenario=self.task.scenario(), bus=self.task.bus,
-                                                     duration_s=self.task.duration_s))
+                                                     duration_s=self.task.duration_s,
+                                                     operating_mode=self.task.operating_mode))
 
     def __call__(self, observation: dict[str, Any], info: dict[str, Any]) -> int:
         self.prepare()
@@ -71,7 +73,7 @@ class ScaledAgent:
 
 
 agent = ScaledAgent(Path(os.environ.get("SAFESTOP_AGENT_DIR", "out/rl-ppo")),
-                    get_task(os.environ.get("SAFESTOP_TASK", "bellaire-peak")))
+                    get_task(os.environ.get("SAFESTOP_TASK", "bellaire-peak-headway")))
 """``--agent train_ppo:agent``: the agent saved in ``$SAFESTOP_AGENT_DIR`` for ``$SAFESTOP_TASK``."""
 
 
@@ -109,7 +111,8 @@ def train(task: Task, minutes: float, out: Path, n_envs: int = 4) -> int:
 
     def make(index: int) -> Any:
         def build() -> Any:
-            env = ScaleObservation(make_flat(scenario=task.scenario(), bus=task.bus, duration_s=task.duration_s))
+            env = ScaleObservation(make_flat(scenario=task.scenario(), bus=task.bus, duration_s=task.duration_s,
+                                             operating_mode=task.operating_mode, step_info="mask"))
             # env i trains on its own block of the task's training seeds: no two envs share a passenger stream
             seeds = task.train_seeds[index * share:(index + 1) * share]
             return Monitor(TrainingSeeds(env, seeds))
@@ -141,7 +144,7 @@ def reference_rows(task: Task, runs: int, scores: Path | None) -> list[tuple[str
 def main() -> None:
     """Train, then score on the held-out seeds beside the reference agents."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--task", default="bellaire-peak", help="a one-bus task of safestop.envs.tasks")
+    parser.add_argument("--task", default="bellaire-peak-headway", help="a one-bus task of safestop.envs.tasks")
     parser.add_argument("--minutes", type=float, default=8.0, help="wall-clock minutes of training")
     parser.add_argument("--runs", type=int, default=3, help="held-out seeds to score on")
     parser.add_argument("--scores", type=Path, default=None, help="scores.csv of an earlier safestop rl benchmark")
