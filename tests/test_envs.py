@@ -424,7 +424,7 @@ def test_rl_evaluate_runs_a_python_callable(tmp_path):
     ("no_such_module_xyz:agent", "--agent no_such_module_xyz:agent: No module named"),
     ("missing-model.zip", "--agent: no such model file"),
     ("justtext", "--agent must be module:function, a model .zip or policy:NAME"),
-    ("policy:warp-drive", "--agent policy:warp-drive: unknown policy 'warp-drive'"),
+    ("policy:warp-drive", "--agent: unknown policy 'warp-drive'"),
     ("os:system", "--agent os:system: must be called as f(observation, info) -> action"),
     ("os:getcwd", "--agent os:getcwd: must be called as f(observation, info) -> action"),
 ])

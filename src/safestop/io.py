@@ -285,7 +285,7 @@ def _check_existing(target: Path, command: str, *, overwrite: bool, key: str | N
         if overwrite:
             return True
         raise ConfigError(f"{target} holds another sweep ({marker.get('name', 'unnamed')}); choose another folder, "
-                          "or add --overwrite to replace it", field="out")
+                          "or add {overwrite} to replace it", field="out", mentions=("overwrite",))
     if resume:  # a store filled over many runs (a sweep's): it keeps what it holds
         return True
     _refuse_foreign(target, command, marker)
@@ -294,9 +294,10 @@ def _check_existing(target: Path, command: str, *, overwrite: bool, key: str | N
     damaged = damaged_runs(target, marker)
     if damaged:
         raise ConfigError(f"{target} holds an earlier output of `safestop {command}` whose files fail their "
-                          f"checksums ({_some(damaged)}); add --overwrite to replace it", field="out")
-    raise ConfigError(f"{target} holds an earlier output of `safestop {command}`; add --overwrite to replace it",
-                      field="out")
+                          f"checksums ({_some(damaged)}); add {{overwrite}} to replace it", field="out",
+                          mentions=("overwrite",))
+    raise ConfigError(f"{target} holds an earlier output of `safestop {command}`; add {{overwrite}} to replace it",
+                      field="out", mentions=("overwrite",))
 
 
 def _refuse_foreign(target: Path, command: str, marker: dict[str, Any]) -> None:
@@ -346,8 +347,8 @@ def _check_existing_file(path: Path, command: str, first_line: str, *, overwrite
         raise ConfigError(f"{path} exists and is not a file that `safestop {command}` wrote; choose a new file",
                           field="out")
     if not overwrite:
-        raise ConfigError(f"{path} holds an earlier output of `safestop {command}`; add --overwrite to replace it",
-                          field="out")
+        raise ConfigError(f"{path} holds an earlier output of `safestop {command}`; add {{overwrite}} to replace "
+                          "it", field="out", mentions=("overwrite",))
 
 
 def _marker_text(command: str, extra: dict[str, Any] | None) -> str:

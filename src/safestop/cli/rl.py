@@ -16,19 +16,6 @@ __all__ = ["rl_app"]
 
 rl_app = typer.Typer(no_args_is_help=True, help="Reinforcement-learning environments: evaluate agents against the DP.")
 
-# The fields the rl commands' library functions name, as their flags (the other commands' are main.FLAGS).
-RL_FLAGS = {"agent": "--agent", "algo": "--algo", "label": "--label", "bus": "--bus", "background": "--background",
-            "baselines": "--baselines", "tasks": "--tasks", "agents": "--agents", "plant_info": "--agent"}
-
-
-def _flagged(exc: Exception) -> Exception:
-    """A library error about a field of these commands, worded with its flag (main words the others)."""
-    from safestop.errors import ConfigError, SafestopError
-
-    if isinstance(exc, SafestopError) and exc.field in RL_FLAGS:
-        return ConfigError(exc.worded(RL_FLAGS))
-    return exc
-
 
 @rl_app.command("evaluate")
 def evaluate_command(
@@ -58,13 +45,14 @@ def evaluate_command(
     """Run an agent and reference policies on the same seeds; write compare's report and tables."""
     from rich.console import Console
 
-    from safestop.errors import ConfigError
+    from safestop.errors import ConfigError, FieldError
     from safestop.experiments.compare.run import _ProgressBar
 
     try:
         from safestop.envs.evaluate import evaluate
     except ImportError as exc:
         raise ConfigError(f"safestop rl needs the rl extra (pip install safestop[rl]): {exc}") from None
+    _check_policies(agent, background, baselines)
     words = ["safestop", "rl", "evaluate", "--agent", agent, "--scenario", scenario, "--baselines", baselines,
              "--runs", str(runs), "--seed", str(seed), "--out", str(out)]
     for flag, value, default in (("--algo", algo, "ppo"), ("--label", label, None), ("--duration", duration, None),
@@ -78,15 +66,13 @@ def evaluate_command(
         words += ["--figures", figures]
     command = " ".join(shlex.quote(w) for w in words)
     bar = _ProgressBar(f"agent and {baselines or 'no baselines'} x {runs} runs")
-    from safestop.errors import SafestopError
-
     try:
         result = evaluate(scenario, agent, label=label, algo=algo, baselines=baselines, runs=runs, first_seed=seed,
                           duration_s=duration, backend=backend, traffic=traffic, bus=bus, background=background,
                           timing=timing, out=out, figures=figures, overwrite=overwrite, command=command,
                           progress=bar)
-    except SafestopError as exc:
-        raise _flagged(exc) from None
+    except FieldError as exc:  # the references are checked by compare's recipe, which calls them `policies`
+        raise exc.at("baselines") if exc.field == "policies" else exc from None
     finally:
         bar.close()
     from safestop.envs.evaluate import mean_cost_j
@@ -98,6 +84,27 @@ def evaluate_command(
         cost = mean_cost_j(result, spec.label)
         console.print(f"{spec.label:24s} passenger-seconds waited {mean:,.0f}, cost J {cost:,.0f} (means of {runs})")
     console.print(f"wrote {out}: report.html, report.md, tables/, figures/, runs/")
+
+
+def _check_policies(agent: str, background: str, baselines: str) -> None:
+    """Check every policy the command is given by the registry, each error on the option that gave it."""
+    from safestop.errors import FieldError
+    from safestop.experiments.compare.run import parse_policies
+    from safestop.policies import parse_policy
+
+    given = [("background", background)]
+    if agent.startswith("policy:"):
+        given.insert(0, ("agent", agent.removeprefix("policy:")))
+    for field, text in given:
+        try:
+            parse_policy(text)
+        except FieldError as exc:
+            raise exc.at(field) from None
+    if baselines.strip():
+        try:
+            parse_policies(baselines)
+        except FieldError as exc:
+            raise exc.at("baselines") from None
 
 
 @rl_app.command("benchmark")
@@ -114,7 +121,7 @@ def benchmark_command(
     """Score the reference agents (random, constants, baseline, DPs, holding rules) on the tasks' held-out seeds."""
     from rich.console import Console
 
-    from safestop.errors import ConfigError, SafestopError
+    from safestop.errors import ConfigError
 
     try:
         from safestop.envs.benchmark import benchmark, write_scores
@@ -130,20 +137,18 @@ def benchmark_command(
         if value is not None:
             words += [flag, str(value)]
     console = Console(stderr=True)
-    try:
-        for name in names or []:
-            get_task(name)  # an unknown task is refused before anything runs
-        if runs is not None and runs < 2:
-            raise ConfigError(f"must be at least 2 (a 95% confidence interval needs two), got {runs}", field="runs")
+    # every flag is checked before anything runs; main() words a field's error with its flag
+    for name in names or []:
+        get_task(name)  # an unknown task is refused before anything runs
+    if runs is not None and runs < 2:
+        raise ConfigError(f"must be at least 2 (a 95% confidence interval needs two), got {runs}", field="runs")
 
-        def progress(task: str, agent: str, done: int, total: int) -> None:
-            console.print(f"{task}: {agent} ({done} of {total} runs)", highlight=False)
+    def progress(task: str, agent: str, done: int, total: int) -> None:
+        console.print(f"{task}: {agent} ({done} of {total} runs)", highlight=False)
 
-        with atomic_dir(out, "rl benchmark", overwrite=overwrite) as tmp:
-            results = benchmark(names, runs=runs, agents=chosen, progress=progress)
-            write_scores(results, tmp, command=" ".join(shlex.quote(w) for w in words))
-    except SafestopError as exc:
-        raise _flagged(exc) from None
+    with atomic_dir(out, "rl benchmark", overwrite=overwrite) as tmp:
+        results = benchmark(names, runs=runs, agents=chosen, progress=progress)
+        write_scores(results, tmp, command=" ".join(shlex.quote(w) for w in words))
     shown = Console()
     for name, (scores, is_headline) in results.items():
         best = min(scores, key=lambda s: s.ci[0])

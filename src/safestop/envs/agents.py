@@ -142,7 +142,7 @@ def load_agent(spec: str, observation_space: Any, *, algo: str = "ppo") -> Agent
     prepare = getattr(obj, "prepare", None)
     if callable(prepare):
         prepare()  # load what the agent needs now, so that its first decision time is a decision's
-    return obj  # type: ignore[no-any-return]
+    return obj  # type: ignore[no-any-return]  # a user's callable: typed only by the promise of `Agent`
 
 
 def check_agent_signature(spec: str, obj: Callable[..., Any]) -> None:

@@ -264,7 +264,7 @@ class BusHoldingEnv(gym.Env[np.ndarray, np.ndarray]):
         super().close()
 
 
-class BusHoldingParallelEnv(ParallelEnv[str, np.ndarray, np.ndarray]):  # type: ignore[misc]  # pettingzoo is untyped
+class BusHoldingParallelEnv(ParallelEnv[str, np.ndarray, np.ndarray]):  # type: ignore[misc]  # PettingZoo has no hints
     """One agent per bus (``bus_<h>``); a step is every hold decided in one second.
 
     Every bus in service is an agent and gives an action each step; only the actions of the agents

@@ -48,5 +48,5 @@ def time_space_rgb(episode: Episode, bus: int | None = None, size_px: tuple[int,
     ax.set_ylabel("position on the loop (m)")
     ax.set_title(f"{model.scenario.name}, seed {episode.seed}, t = {episode.t_s} s")
     canvas.draw()  # type: ignore[no-untyped-call]  # matplotlib's Agg canvas is untyped
-    rgba = np.asarray(canvas.buffer_rgba())  # type: ignore[no-untyped-call]
+    rgba = np.asarray(canvas.buffer_rgba())  # type: ignore[no-untyped-call]  # as draw()
     return np.ascontiguousarray(rgba[..., :3])

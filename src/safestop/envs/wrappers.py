@@ -60,7 +60,7 @@ class ScaleObservation(gym.ObservationWrapper[np.ndarray, Any, np.ndarray]):
         return scaled
 
     def action_masks(self) -> np.ndarray:
-        return self.env.unwrapped.action_masks()  # type: ignore[attr-defined, no-any-return]
+        return self.env.unwrapped.action_masks()  # type: ignore[attr-defined, no-any-return]  # a BusSpeedEnv inside
 
 
 class MaskObservation(gym.Wrapper[np.ndarray, Any, np.ndarray, Any]):
@@ -88,4 +88,4 @@ class MaskObservation(gym.Wrapper[np.ndarray, Any, np.ndarray, Any]):
         return self._with_mask(obs, info), float(reward), terminated, truncated, info
 
     def action_masks(self) -> np.ndarray:
-        return self.env.unwrapped.action_masks()  # type: ignore[attr-defined, no-any-return]
+        return self.env.unwrapped.action_masks()  # type: ignore[attr-defined, no-any-return]  # a BusSpeedEnv inside

@@ -193,7 +193,7 @@ def create_app(service: AdvisoryService, options: ServeOptions | None = None) ->
             app.openapi_schema = spec
         return app.openapi_schema
 
-    app.openapi = openapi  # type: ignore[method-assign]
+    app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented way to extend the schema
 
     def check_token(request: Request) -> None:
         if opts.token is None:
