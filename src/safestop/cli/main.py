@@ -394,6 +394,7 @@ FLAGS = {
     "agent": "--agent", "background": "--background", "label": "--label", "algo": "--algo",
     "baselines": "--baselines", "allow_idle": "--allow-idle", "retry_failed": "--retry-failed",
     "loop_distance_m": "--loop-distance", "bus": "--bus",  # gtfs, rl evaluate
+    "tasks": "--tasks", "agents": "--agents",  # rl benchmark
 }
 
 
