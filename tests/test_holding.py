@@ -517,7 +517,8 @@ def test_schedule_holding_at_arrival_predicts_the_dwell_from_the_bus_ahead(model
                                        r"control_stops, only_between_buses, board_during_hold, gain, slack_s, "
                                        r"target_headway_s, measure_at$"),
     ("forward-headway", {"measure_at": "departure"}, r"`measure_at` must be 'arrival' or 'ready', got 'departure'"),
-    ("forward-headway", {"control_stops": 1.5}, r"`control_stops` must be 'auto', 'all' or stop numbers joined by '\+'"),
+    ("forward-headway", {"control_stops": 1.5},
+     r"`control_stops` must be 'auto', 'all' or stop numbers joined by '\+'"),
     ("schedule-holding", {"gain": -0.1}, r"`gain` must be from 0 to 1, got -0.1"),
     ("schedule-holding", {"measure_at": "departure"}, r"`measure_at` must be 'ready' or 'arrival', got 'departure'"),
     ("forward-headway", {"board_during_hold": "no"}, r"`board_during_hold` must be"),

@@ -49,7 +49,8 @@ def test_the_holding_env_passes_gymnasiums_checker_and_pettingzoos_parallel_api_
     ("schedule-holding", {}),
 ])
 def test_a_holding_rule_as_an_agent_gives_the_tables_of_simulate(rule, params):
-    sc = small_corridor()
+    # the scenario as the rule runs it on every command (its virtual bus holds as its buses: issue 23)
+    sc = make_policy(rule, **params).adapt_scenario(small_corridor())
     env = BusHoldingEnv(sc, duration_s=2400, plant_info=True)
     agent = HoldingRuleAgent(rule, **params)
     obs, info = env.reset(seed=3)
@@ -76,8 +77,8 @@ def test_holding_rules_as_agents_give_compares_tables_exactly():
     result = compare(sc, specs, runs=2, first_seed=5, duration_s=1800, workers=1, timing=False)
     for spec in specs:
         for record in result.runs(spec.label):
-            env = BusHoldingEnv(sc, duration_s=1800, plant_info=True)
             agent = HoldingRuleAgent(spec.name, **dict(spec.params))
+            env = BusHoldingEnv(agent.policy.adapt_scenario(sc), duration_s=1800, plant_info=True)
             obs, info = env.reset(seed=record.seed)
             done = False
             while not done:

@@ -388,7 +388,12 @@ class HoldingRuleAgent:
         if hold_s is None:  # no control: never holds
             return np.array([0.0])
         bus = run.state.buses[int(info["bus"])]
-        forward = run.forward(bus.index, getattr(self.policy, "measure_at", "arrival"))
+        measure_at = getattr(self.policy, "measure_at", "arrival")
+        forward = run.forward(bus.index, measure_at)
+        first = getattr(self.policy, "forward_headway_s", None)
+        if forward is None and first is not None:  # the first bus at a stop: from the warm start's virtual bus
+            event = float(bus.arrival_s if measure_at == "arrival" else run.state.t_s)
+            forward = first(bus.stop, event, None)
         return np.array([float(hold_s(run.state, bus, forward))])
 
     def describe(self) -> dict[str, object]:
