@@ -302,10 +302,12 @@ def test_google_sample_has_no_loop(capsys, tmp_path: Path) -> None:
     main(["gtfs", "routes", str(GOOGLE)])
     out = capsys.readouterr().out
     assert "no loop routes among its 5 routes" in out
-    err = _fails(["gtfs", "import", str(GOOGLE), "--route", "CITY", "--out", str(tmp_path / "x.toml")], capsys)
-    assert "is not a loop" in err and "1.5 km apart" in err
+    # Its out-and-back routes become cycles (issue 22, tests/test_gtfs_out_and_back.py); the one-way shuttle
+    # does not, and AB's two trips are on different blocks.
+    err = _fails(["gtfs", "import", str(GOOGLE), "--route", "STBA", "--out", str(tmp_path / "x.toml")], capsys)
+    assert "is not a loop: its trips have only 2 stops" in err and "(one-way)" in err and "no pattern runs back" in err
     err = _fails(["gtfs", "import", str(GOOGLE), "--route", "AB", "--out", str(tmp_path / "x.toml")], capsys)
-    assert "is not a loop: its trips have only 2 stops" in err
+    assert "cannot become a cycle that day: no block runs an outbound trip and then an inbound one" in err
     assert not (tmp_path / "x.toml").exists()
 
 
@@ -321,7 +323,7 @@ def _without(feed: Path, dest: Path, drop: str) -> Path:
     ("args", "message"),
     [
         (["--route", "999"], "--route: no route '999'"),
-        (["--route", "110"], "route 110 \"City - Palm Cove\" is not a loop"),
+        (["--route", "120N"], "route 120N \"City - Smithfield via Machans Beach and Holloways\" is not a loop"),
         (["--route", "112", "--date", "2015-03-02"], "--date 2015-03-02: the feed has no service that day"),
         (["--route", "112", "--date", "2014-13-01"], "--date must be a date YYYY-MM-DD"),
         (["--route", "112", "--pattern", "7"], "--pattern must be a loop pattern number 1 to 1 or a trip_id"),

@@ -479,4 +479,4 @@ def test_the_square_and_google_feeds_still_import_as_before(tmp_path: Path) -> N
     imp = import_route(write_feed(tmp_path / "night.zip", square_feed([("late", "", "WK")], NIGHT)), "SQ", date=DATE)
     assert imp.scenario.n_stops == 4
     with pytest.raises(GtfsError, match="is not a loop"):
-        import_route(GOOGLE, "CITY")
+        import_route(GOOGLE, "STBA")  # CITY, out and back, is a cycle now (issue 22)

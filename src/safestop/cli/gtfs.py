@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated
 
@@ -9,7 +11,7 @@ import typer
 from rich.console import Console
 
 from safestop.console import print_table
-from safestop.errors import ConfigError
+from safestop.errors import ConfigError, FieldError
 
 __all__ = ["gtfs_app"]
 
@@ -34,10 +36,12 @@ def routes(
     loop_distance: LoopDistance = 50.0,
 ) -> None:
     """List the feed's loop routes: stops, length, round trip and headway by day, one row per stop pattern."""
-    from safestop.gtfs.importer import list_routes, load_feed
+    from safestop.gtfs.importer import list_pairs, list_routes, load_feed, route_kinds
 
     fd = load_feed(feed)
     rows = list_routes(fd, include_all=all_routes, loop_distance_m=loop_distance)
+    kinds = route_kinds(fd, loop_distance)
+    pairs = list_pairs(fd, loop_distance)
     loops = [r for r in rows if r.is_loop]
     others = [r for r in rows if not r.is_loop]
     n_routes = len(fd.routes)
@@ -60,8 +64,26 @@ def routes(
     if others:
         print_table(("route", "name", "why not a loop"), [(r.route_id, r.label, r.reason) for r in others],
                     title="Routes that are not loops")
-    if loops:
-        _out.print(f"import one with: safestop gtfs import {feed} --route {loops[0].route_id} --out FILE.toml",
+    if pairs:
+        print_table(("route", "name", "pair", "terminals", "outbound stops/trips", "inbound stops/trips", "stops",
+                     "length (km)", "distances", "running (min)"),
+                    [(p.route_id, p.label, str(p.pair), p.terminals, f"{p.outbound[0]}/{p.outbound[1]}",
+                      f"{p.inbound[0]}/{p.inbound[1]}", str(p.stops), f"{p.length_m / 1000:.1f}", p.method,
+                      f"{p.running_s / 60:.0f}") for p in pairs],
+                    title=f"Out-and-back routes of {feed.name}: one cycle each (outbound, far-terminal layover, "
+                          "inbound)",
+                    caption="trips over the whole feed; running: outbound plus inbound median trip time, "
+                            "without layovers")
+    counts = {k: sum(r.kind == k for r in kinds) for k in ("loop", "out-and-back", "one-way", "irregular")}
+    _out.print(f"{len(kinds)} routes: " + ", ".join(f"{n} {k}" for k, n in counts.items()),
+               markup=False, highlight=False, soft_wrap=True)
+    if all_routes:
+        print_table(("route", "name", "kind", "patterns by direction (stops, trips)", "why not a cycle"),
+                    [(r.route_id, r.label, r.kind, r.patterns_text(), r.reason) for r in kinds],
+                    title="Every route by kind")
+    first = loops[0].route_id if loops else pairs[0].route_id if pairs else None
+    if first is not None:
+        _out.print(f"import one with: safestop gtfs import {feed} --route {first} --out FILE.toml",
                    markup=False, highlight=False)
 
 
@@ -89,9 +111,10 @@ def import_(
     if not zone_half_width > 0:
         raise ConfigError(f"--zone-half-width must be above 0 m, got {zone_half_width:g}")
     check_out_file(out, "gtfs import", IMPORT_FIRST_LINE, overwrite=overwrite)
-    result = import_route(feed, route, date=date, pattern=pattern, start=start, end=end, dist_units=dist_units,
-                          loop_distance_m=loop_distance, assumptions=Assumptions(zone_half_width_m=zone_half_width),
-                          demand=demand)
+    with _flags():
+        result = import_route(feed, route, date=date, pattern=pattern, start=start, end=end, dist_units=dist_units,
+                              loop_distance_m=loop_distance,
+                              assumptions=Assumptions(zone_half_width_m=zone_half_width), demand=demand)
     text = result.to_toml()
     try:
         atomic_write_text(out, text)
@@ -103,6 +126,21 @@ def import_(
     for line in result.warnings:
         _err.print(f"warning: {line}", markup=False, highlight=False, soft_wrap=True)
     _out.print(f"check it with: safestop scenario show {out}", markup=False, highlight=False, soft_wrap=True)
+
+
+# the import's fields (FieldError.field) and the flags that set them
+FLAGS = {"pattern": "--pattern", "route": "--route", "date": "--date", "start": "--start", "end": "--end",
+         "dist_units": "--dist-units", "loop_distance_m": "--loop-distance", "demand": "--demand",
+         "zone_half_width_m": "--zone-half-width", "out": "--out", "all": "--all"}
+
+
+@contextmanager
+def _flags() -> Iterator[None]:
+    """Word the library's field errors with the flag that sets the field."""
+    try:
+        yield
+    except FieldError as exc:
+        raise ConfigError(exc.worded(FLAGS)) from None
 
 
 def _iso(day: str) -> str:

@@ -316,7 +316,10 @@ class _Solver:
             self.alight = [(dist.mean, 1.0)]
         else:
             self.alight = list(zip(dist.values.tolist(), dist.probs.tolist(), strict=True))
-        self.shares = model.scenario.alighting.share
+        # The draw depends on the riders on board only at stops with a share (alighting shares, or a
+        # terminal where everyone alights); elsewhere it is the paper's A.
+        ali = model.scenario.alighting
+        self.shared = [ali.share_at(m) is not None for m in range(model.n_stops)]
         # Boarding times per rider: the exact program branches each second of door work on whether
         # the boarding completes (the hazard of its elapsed seconds, which the node's board_credit
         # field holds); certainty-equivalent, the door is the rate rule's at the mean rate 1 / E[s].
@@ -530,7 +533,7 @@ class _Solver:
             return cost + self.serve(k, (pos, 0, ordinal + 1, key, riders, to_alight, 0.0, 0.0, queues))
         total = 0.0
         key = self.arrival_key(k, stop, ordinal)
-        for a, pa in self.alight if self.shares is None else self.alight_at(stop, onboard):
+        for a, pa in self.alight_at(stop, onboard) if self.shared[stop] else self.alight:
             riders, to_alight = rules.riders_at_arrival(stop, onboard, a)
             total += pa * self.serve(k, (pos, stop, ordinal, key, riders, to_alight, 0.0, 0.0, queues))
         return cost + total

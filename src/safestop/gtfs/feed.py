@@ -116,6 +116,10 @@ class TripTimes:
     """stop_times.txt's stop_sequence of each stop time, for messages that name a stop time."""
     template_id: str = ""
     """For a trip expanded from frequencies.txt, the trip_id of its template trip."""
+    direction_id: str = ""
+    """trips.txt's direction_id, or empty."""
+    parts: tuple[TripTimes, ...] = ()
+    """For a cycle of an out-and-back route, its outbound and inbound trips (safestop.gtfs.cycles)."""
 
     @property
     def start_s(self) -> float:
@@ -234,6 +238,7 @@ class Feed:
                 dist_traveled=cols["shape_dist_traveled"][a:b] if "shape_dist_traveled" in cols else None,
                 stop_sequence=tuple(cols["stop_sequence"][a:b]),
                 template_id=self._template_of(trip_id),
+                direction_id=_text(getattr(row, "direction_id", None)),
             )
             pat = groups.setdefault(stops, Pattern(route_id, stops, served))
             pat.trips.append(trip)
@@ -298,6 +303,25 @@ class Feed:
             bounds = {str(trip_ids[a]): (int(a), int(b)) for a, b in zip(starts, ends, strict=True)}
             self._st = (cols, bounds)
         return self._st
+
+    def block_sequences(self, blocks: set[str], active: set[str]) -> dict[str, list[tuple[float, float, str, str]]]:
+        """Each block's trips on the service day, every route: (start, end, route_id, trip_id) by start."""
+        if "block_id" not in self.trips:
+            return {}
+        cols, bounds = self._stop_times()
+        trips = self.trips[self.trips["block_id"].astype("string").str.strip().isin(blocks)
+                           & self.trips["service_id"].astype(str).isin(active)]
+        out: dict[str, list[tuple[float, float, str, str]]] = {}
+        for row in trips.itertuples(index=False):
+            trip_id = str(row.trip_id)
+            if trip_id not in bounds:
+                continue
+            a, b = bounds[trip_id]
+            out.setdefault(_text(row.block_id), []).append(
+                (float(cols["departure_s"][a]), float(cols["arrival_s"][b - 1]), str(row.route_id), trip_id))
+        for seq in out.values():
+            seq.sort()
+        return out
 
     def _template_of(self, trip_id: str) -> str:
         if not self.templates or "-freq-" not in trip_id:

@@ -17,7 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
-from safestop.errors import ConfigError
+from safestop.errors import ConfigError, FieldError
+from safestop.gtfs.cycles import (
+    DirectionPair,
+    RouteKind,
+    build_cycles,
+    cycle_pattern,
+    direction_pairs,
+    route_kind,
+)
 from safestop.gtfs.demand import DemandTable, read_demand_csv
 from safestop.gtfs.feed import (
     DEFAULT_LOOP_DISTANCE_M,
@@ -37,11 +45,15 @@ __all__ = [
     "Assumptions",
     "GtfsError",
     "GtfsImport",
+    "PairSummary",
+    "RouteKind",
     "RouteSummary",
     "import_route",
+    "list_pairs",
     "list_routes",
     "load_feed",
     "parse_clock",
+    "route_kinds",
 ]
 
 
@@ -73,6 +85,8 @@ class GtfsImport:
     """Where the scenario will not behave as the timetable says (docs/gtfs.md, "Warnings")."""
     demand_source: str = ""
     """The ridership file the demand came from, or empty for the default demand."""
+    kind: str = "loop"
+    """``loop`` or ``out-and-back`` (one cycle of an outbound and an inbound trip, docs/gtfs.md)."""
 
     @property
     def iso_date(self) -> str:
@@ -92,7 +106,9 @@ class GtfsImport:
                f"{sc.speed.max_level:g} times each segment's speed, up to {sc.speed.max_level * max(speeds):.1f} m/s")
         lines = [
             f"route {self.route_label} (route_id {self.route_id}) on {self.iso_date}, "
-            f"loop pattern {self.pattern} of {self.n_patterns}",
+            + (f"loop pattern {self.pattern} of {self.n_patterns}" if self.kind == "loop" else
+               f"out and back, pattern pair {self.pattern} of {self.n_patterns} (one cycle: outbound, far-terminal "
+               "layover, inbound)"),
             f"{sc.n_stops} stops, loop {sc.route.loop_length_m:.0f} m; stop positions from {self.distances.detail}",
             f"{len(trips)} trips {first} to {last}, {headway}, {sc.timetable.buses} bus(es) ({self.buses_from})",
             f"nominal speed {sc.timetable.nominal_speed_mps:g} m/s ({sc.route.loop_length_m:.0f} m in "
@@ -147,6 +163,52 @@ class RouteSummary:
     def is_loop(self) -> bool:
         """Whether this row is a loop pattern."""
         return not self.reason
+
+
+@dataclass(frozen=True)
+class PairSummary:
+    """One row of ``safestop gtfs routes`` for an out-and-back route: a pair of direction patterns."""
+
+    route_id: str
+    label: str
+    pair: int
+    terminals: str
+    outbound: tuple[int, int]
+    """(stops, trips) of the outbound pattern (from the home terminal, the depot)."""
+    inbound: tuple[int, int]
+    stops: int
+    """Stops of the cycle (the scenario's)."""
+    length_m: float
+    method: str
+    running_s: float
+    """Median outbound trip time plus median inbound trip time: the cycle without its layovers."""
+
+
+def list_pairs(feed: Feed, loop_distance_m: float = DEFAULT_LOOP_DISTANCE_M) -> list[PairSummary]:
+    """Every out-and-back pattern pair of every route that has no loop pattern (see :mod:`safestop.gtfs.cycles`)."""
+    rows: list[PairSummary] = []
+    for route_id in feed.routes["route_id"].astype(str):
+        pats = feed.patterns(route_id, loop_distance_m)
+        if any(p.loop for p in pats):
+            continue
+        label = feed.route_label(route_id)
+        for pq in direction_pairs(feed, pats, loop_distance_m):
+            cyc = cycle_pattern(feed, pq)
+            dist = _distances(feed, cyc, cyc.trips[0], "auto")
+            running = sum(float(np.nanmedian([t.end_s - t.start_s for t in p.trips]))
+                          for p in (pq.outbound, pq.inbound))
+            o, i = pq.outbound, pq.inbound
+            rows.append(PairSummary(
+                route_id, label, pq.number, f"{feed.stop_name(o.stop_ids[0])} - {feed.stop_name(o.stop_ids[-1])}",
+                (len(_kept_stops(o)) + 1, len(o.trips)), (len(_kept_stops(i)) + 1, len(i.trips)),
+                len(_kept_stops(cyc, len(o.stop_ids) - 1)), dist.loop_length_m, dist.method, running))
+    return rows
+
+
+def route_kinds(feed: Feed, loop_distance_m: float = DEFAULT_LOOP_DISTANCE_M) -> list[RouteKind]:
+    """Every route of the feed with its kind (loop, out-and-back, one-way, irregular) and its patterns."""
+    return [route_kind(feed, r, feed.patterns(r, loop_distance_m), loop_distance_m)
+            for r in feed.routes["route_id"].astype(str)]
 
 
 def parse_clock(text: str | None, flag: str) -> int | None:
@@ -215,13 +277,15 @@ def import_route(
     label = fd.route_label(route_id)
     pats = fd.patterns(route_id, loop_distance_m)
     loops = [p for p in pats if p.loop]
-    if not loops:
+    pairs = [] if loops else direction_pairs(fd, pats, loop_distance_m)
+    if not loops and not pairs:
         reason = pats[0].reason if pats else "it has no trips with stop times"
-        raise GtfsError(f"route {label} is not a loop: {reason}")
+        kind = route_kind(fd, route_id, pats, loop_distance_m)
+        raise GtfsError(f"route {label} is not a loop: {reason}; nor out and back ({kind.kind}): {kind.reason}")
     notes = list(fd.notes)
     day = parse_date(date)
     if day is None:
-        day, where = _busiest_day(fd, loops)
+        day, where = _busiest_day(fd, loops or [p for pq in pairs for p in (pq.outbound, pq.inbound)])
         notes.append(f"no --date: took {iso_date(day)}, the day of {where} with most trips on the route")
     date_warnings = []
     if not fd.valid(day):
@@ -230,16 +294,29 @@ def import_route(
     active = fd.services_on(day)
     if not active:
         raise GtfsError(f"--date {iso_date(day)}: the feed has no service that day (it covers {fd.date_range()})")
-    pat = _choose_pattern(loops, pattern, active)
+    far: int | None = None
+    if loops:
+        pat = _choose_pattern(loops, pattern, active)
+    else:
+        chosen = _choose_pair(pairs, pattern, active)
+        # The home terminal (the depot) is where the buses start their cycles: of the two ends, the one
+        # from which more of the day's trips pair (ties: the pattern that starts the day first).
+        cycles = max((build_cycles(fd, pq, active, pats, loop_distance_m)
+                      for pq in (chosen, DirectionPair(chosen.number, chosen.inbound, chosen.outbound))),
+                     key=lambda c: len(c.pattern.trips))
+        pat, far = cycles.pattern, cycles.far_index
+        notes += cycles.notes
+        if not pat.trips:
+            raise GtfsError(f"--date {iso_date(day)}: route {label} (out-and-back pattern pair {pat.number}) cannot "
+                            f"become a cycle that day: {cycles.why}")
     trips = [t for t in pat.trips if t.service_id in active
              and (t_from is None or t.start_s >= t_from) and (t_until is None or t.start_s < t_until)]
     if not trips:
         window = "" if t_from is None and t_until is None else f" starting between {start or 'any'} and {end or 'any'}"
-        raise GtfsError(
-            f"--date {iso_date(day)}: route {label} (loop pattern {pat.number}) has no trips that day{window}"
-        )
+        what = f"loop pattern {pat.number}" if far is None else f"out-and-back pattern pair {pat.number}"
+        raise GtfsError(f"--date {iso_date(day)}: route {label} ({what}) has no trips that day{window}")
     dist = _distances(fd, pat, trips[0], dist_units)
-    kept = _kept_stops(pat)
+    kept = _kept_stops(pat, far)
     positions = dist.along_m[kept]
     _check_spacing(fd, pat, kept, positions, dist.loop_length_m, a.zone_half_width_m)
     times, interpolated = _trip_times(trips, dist.along_m, kept, pat.stop_ids)
@@ -247,19 +324,21 @@ def import_route(
         notes.append(f"{interpolated} blank stop times interpolated by distance between timepoints")
     origin = int(min(arr[0] for arr, _, _ in times))
     buses, trip_bus, buses_from = _assign_buses(trips, times)
+    terminals = [] if far is None else [kept.index(far)]
     data, more_notes, warnings = scenario_data(fd, route_id, label, day, pat, kept, positions, dist, trips, times,
-                                               origin, buses, trip_bus, a, table)
+                                               origin, buses, trip_bus, a, table, terminals)
     notes += more_notes
     scenario = Scenario.from_dict(data, source=f"{fd.source.name} route {route}")
     kept_set = set(kept)
     skipped = tuple(f"{fd.stop_name(s)} ({s})" for k, s in enumerate(pat.stop_ids[:-1]) if k not in kept_set)
     return GtfsImport(
         scenario=scenario, feed_name=fd.source.name, route_id=route_id, route_label=label, date=day,
-        pattern=pat.number, n_patterns=len(loops), stop_ids=tuple(pat.stop_ids[k] for k in kept),
+        pattern=pat.number, n_patterns=len(loops) or len(pairs), stop_ids=tuple(pat.stop_ids[k] for k in kept),
         trip_ids=tuple(t.trip_id for t in trips), clock_origin_s=origin, distances=dist,
         skipped_stops=skipped, buses_from=buses_from, assumptions=a, notes=tuple(notes),
         warnings=tuple(date_warnings + warnings),
         demand_source=table.source if table is not None else "",
+        kind="loop" if far is None else "out-and-back",
     )
 
 
@@ -302,14 +381,34 @@ def _choose_pattern(loops: list[Pattern], pattern: str | int | None, active: set
                       f"loop trips, got {text!r}")
 
 
-def _kept_stops(pat: Pattern) -> list[int]:
-    """Index the scenario's stops: the first, then every served stop before the last."""
-    return [0] + [k for k in range(1, len(pat.stop_ids) - 1) if pat.served[k]]
+def _choose_pair(pairs: list[DirectionPair], pattern: str | int | None, active: set[str]) -> DirectionPair:
+    if pattern is None:
+        return max(pairs, key=lambda pq: (sum(t.service_id in active for p in (pq.outbound, pq.inbound)
+                                              for t in p.trips), -pq.number))
+    text = str(pattern).strip()
+    if text.isdigit() and 1 <= int(text) <= len(pairs):
+        return pairs[int(text) - 1]
+    for pq in pairs:
+        if any(text in (t.trip_id, t.template_id) for p in (pq.outbound, pq.inbound) for t in p.trips):
+            return pq
+    raise FieldError("pattern", f"must be an out-and-back pattern pair number 1 to {len(pairs)} or a trip_id of "
+                                f"the route's paired trips, got {text!r}")
+
+
+def _kept_stops(pat: Pattern, far: int | None = None) -> list[int]:
+    """Index the scenario's stops: the first, then every served stop before the last (and a far terminal)."""
+    return [0] + [k for k in range(1, len(pat.stop_ids) - 1) if pat.served[k] or k == far]
 
 
 def _distances(fd: Feed, pat: Pattern, trip: TripTimes, dist_units: str) -> StopDistances:
     lat, lon = fd.stop_coordinates(pat.stop_ids)
-    shape = fd.shape_points(trip.shape_id)
+    if trip.parts:
+        # A cycle of an out-and-back route runs the outbound trip's shape, then the inbound one's.
+        pieces = [fd.shape_points(t.shape_id) for t in trip.parts]
+        shape = None if any(p is None for p in pieces) else (
+            np.concatenate([p[0] for p in pieces if p]), np.concatenate([p[1] for p in pieces if p]))
+    else:
+        shape = fd.shape_points(trip.shape_id)
     return stop_distances(
         lat, lon, dist_traveled=trip.dist_traveled, dist_units=dist_units,
         shape_lat=shape[0] if shape else None, shape_lon=shape[1] if shape else None,

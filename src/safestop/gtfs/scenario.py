@@ -180,12 +180,14 @@ def scenario_data(fd: Feed, route_id: str, label: str, day: str, pat: Pattern, k
                   positions: np.ndarray, dist: StopDistances, trips: list[TripTimes],
                   times: list[TripSchedule], origin: int, buses: int,
                   trip_bus: list[int], a: Assumptions,
-                  demand_table: DemandTable | None = None) -> tuple[dict[str, object], list[str], list[str]]:
+                  demand_table: DemandTable | None = None,
+                  terminals: list[int] | None = None) -> tuple[dict[str, object], list[str], list[str]]:
     """Build the scenario's plain data: GTFS-derived values, and the assumptions for the rest.
 
     ``times[n]`` holds trip n's (arrivals, departures, end) at the ``kept`` stops in seconds after
     midnight; scenario times are relative to ``origin``. ``demand_table`` (ridership counts) replaces
-    the default demand. Also returns notes and warnings for the user.
+    the default demand. ``terminals`` are the scenario stops where every rider alights besides the
+    depot (the far terminal of an out-and-back cycle). Also returns notes and warnings for the user.
     """
     n = len(kept)
     arr = np.array([t[0] for t in times]) - origin
@@ -218,15 +220,19 @@ def scenario_data(fd: Feed, route_id: str, label: str, day: str, pat: Pattern, k
     starts = dep[:, 0]
     headway = float(np.median(np.diff(starts))) if len(starts) > 1 else None
     per_headway = headway if headway else float(np.median(end - arr[:, 0]))
-    warnings += _timetable_warnings(gaps, runs, dep - arr, top, a.level_step, speeds, a.extra_dwell_s)
+    street = [m for m in range(1, n) if m not in (terminals or [])]
+    warnings += _timetable_warnings(gaps, runs, (dep - arr)[:, [0, *street]], top, a.level_step, speeds,
+                                    a.extra_dwell_s)
     stop_names = [f"{fd.stop_name(pat.stop_ids[k])} ({pat.stop_ids[k]})" for k in kept]
     if demand_table is None:
-        demand, alighting, demand_notes = _default_demand(n, per_headway, a)
+        demand, alighting, demand_notes = _default_demand(n, per_headway, a, terminals)
         demand_label = "the default demand"
     else:
         demand, alighting, demand_notes = _table_demand(demand_table, [pat.stop_ids[k] for k in kept], stop_names,
                                                         origin, int(end.max()))
         demand_label = f"the demand of {demand_table.source}"
+    if terminals:
+        alighting["terminal_stops"] = list(terminals)
     notes += demand_notes
     fill, peak_note = _fill_warnings(demand, alighting, a.capacity, starts, per_headway, origin, stop_names,
                                      demand_label)
@@ -238,7 +244,8 @@ def scenario_data(fd: Feed, route_id: str, label: str, day: str, pat: Pattern, k
     agency = fd.agency_name()
     data: dict[str, object] = {
         "name": _slug(f"{fd.source.stem}-{short}"),
-        "description": (f"GTFS {fd.source.name}{f' ({agency})' if agency else ''}: route {label}, loop pattern "
+        "description": (f"GTFS {fd.source.name}{f' ({agency})' if agency else ''}: route {label}, "
+                        f"{'loop pattern' if not terminals else 'out-and-back pattern pair'} "
                         f"{pat.number}, {iso_date(day)} ({weekday}), {len(trips)} trips; time 0 is "
                         f"{format_clock(origin)}"),
         "route": {
@@ -316,10 +323,13 @@ def _timetable_warnings(gaps: list[float], runs: list[int], dwells: np.ndarray, 
     return out
 
 
-def _default_demand(n_stops: int, headway_s: float, a: Assumptions) -> tuple[dict[str, object], dict[str, object],
-                                                                            list[str]]:
-    """The default demand: Poisson, the same rate at every stop, loading a bus to ``a.peak_load_share``."""
-    alighting = AlightingConfig()
+def _default_demand(n_stops: int, headway_s: float, a: Assumptions,
+                    terminals: list[int] | None = None) -> tuple[dict[str, object], dict[str, object], list[str]]:
+    """The default demand: Poisson, the same rate at every stop, loading a bus to ``a.peak_load_share``.
+
+    Every rider alights at the ``terminals`` (an out-and-back cycle's far terminal) as at the depot.
+    """
+    alighting = AlightingConfig(terminal_stops=terminals or None)
     if a.passengers_per_headway is not None:
         rate = a.passengers_per_headway * 3600.0 / headway_s
         profile = load_profile([a.passengers_per_headway] * n_stops, alighting.distribution_at, a.capacity)

@@ -354,6 +354,10 @@ class AlightingConfig(_Model):
     arrival. ``od[i][j]`` counts (or shares) riders boarding at stop i who alight at stop j; a rider
     rides downstream on its trip only, so ``od[i][j]`` is 0 for ``0 < j <= i`` (column 0 is the
     depot, the end of the trip).
+
+    ``terminal_stops`` are street stops where every rider on board alights, as at the depot: the far
+    terminal of an out-and-back route, whose cycle is one loop (SPEC.md, "Extensions for real
+    routes"; docs/model.md, "Out-and-back routes"). The draw there is Binomial(on board, 1).
     """
 
     values: list[Annotated[int, Field(le=MAX_COUNT)]] = Field(default_factory=lambda: [1, 2, 3, 4, 5],
@@ -368,6 +372,10 @@ class AlightingConfig(_Model):
         description="origin-destination table: od[i][j] riders boarding at stop i alight at stop j "
                     "(counts or shares, each row normalised; 0 for 0 < j <= i; replaces values, cdf and share)",
     )
+    terminal_stops: list[int] | None = Field(
+        default=None, max_length=MAX_STOPS,
+        description="street stops where every rider on board alights (the far terminal of an out-and-back route)",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> AlightingConfig:
@@ -380,6 +388,9 @@ class AlightingConfig(_Model):
                 raise ValueError("`alighting.od` and `alighting.share` must not both be set: the table gives "
                                  "each rider's destination, the shares a draw per stop")
             _check_od(self.od)
+            if self.terminal_stops:
+                raise ValueError("`alighting.od` and `alighting.terminal_stops` must not both be set: the table "
+                                 "gives each rider's destination")
         return self
 
     def distribution(self) -> CountDistribution:
@@ -391,7 +402,12 @@ class AlightingConfig(_Model):
         return rules.alighting_distribution(onboard, self.share_at(stop), self.distribution())
 
     def share_at(self, stop: int) -> float | None:
-        """The share of riders on board alighting at ``stop``, or None without shares (the paper's draw)."""
+        """The share of riders on board alighting at ``stop``, or None without shares (the paper's draw).
+
+        At a terminal stop (``terminal_stops``) it is 1: every rider alights.
+        """
+        if self.terminal_stops and stop in self.terminal_stops:
+            return 1.0
         return None if self.share is None else self.share[stop]
 
     def destination_distribution(self, stop: int) -> CountDistribution:
@@ -602,6 +618,9 @@ class Scenario(_Model):
         if self.alighting.share is not None and len(self.alighting.share) != n_stops:
             raise ValueError(f"`alighting.share` must have {n_stops} entries (one per stop), "
                              f"got {len(self.alighting.share)}")
+        for i, m in enumerate(self.alighting.terminal_stops or []):
+            if not 1 <= m < n_stops:
+                raise ValueError(f"`alighting.terminal_stops[{i}]` must be a street stop 1 to {n_stops - 1}, got {m}")
         if self.alighting.od is not None and len(self.alighting.od) != n_stops:
             raise ValueError(f"`alighting.od` must have {n_stops} rows (one per stop), got {len(self.alighting.od)}")
         if self.demand.stop_scale is not None and len(self.demand.stop_scale) != n_stops:
