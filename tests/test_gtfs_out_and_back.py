@@ -212,3 +212,38 @@ def test_the_oracle_agrees_with_the_dp_at_a_far_terminal_layover(tmp_path: Path)
     picks += [s for s in dwelling if 890 <= s.t_s <= 902]
     for state in picks:
         assert_equals_oracle(model, state, 4)
+
+
+def test_a_whole_network_is_imported_and_compared(tmp_path: Path, capsys) -> None:
+    feed = write_feed(tmp_path / "net.zip", out_back_feed(blocks=True, interline=True))
+    net = tmp_path / "net"
+    main(["gtfs", "import", str(feed), "--all", "--out", str(net)])
+    out = capsys.readouterr().out
+    assert "1 of 2 routes imported" in out and "out-and-back" in out and "one-way" in out
+    assert sorted(p.name for p in net.iterdir() if not p.name.startswith(".")) == ["R.toml", "routes.csv"]
+    import pandas as pd
+
+    routes = pd.read_csv(net / "routes.csv", dtype=str, keep_default_na=False)
+    assert list(routes["route_id"]) == ["R", "X"]
+    r, x = routes.iloc[0], routes.iloc[1]
+    assert (r["kind"], r["file"], r["stops"], r["buses"], r["loop_length_m"]) == ("out-and-back", "R.toml", "6", "1",
+                                                                                  "4800")
+    assert x["kind"] == "one-way" and "no pattern runs back" in x["left_out"] and not x["file"]
+    assert Scenario.from_toml((net / "R.toml").read_text()).alighting.terminal_stops == [3]
+    # the same folder again: refused without --overwrite, nothing changed
+    with pytest.raises(SystemExit):
+        main(["gtfs", "import", str(feed), "--all", "--out", str(net)])
+    capsys.readouterr()
+    cmp = tmp_path / "cmp"
+    main(["compare", "--scenario", str(net), "--policies", "baseline,lookahead", "--runs", "2", "--duration", "1400",
+          "--workers", "1", "--out", str(cmp)])
+    out = capsys.readouterr().out
+    assert "every route added up" in out
+    totals = pd.read_csv(cmp / "totals.csv")
+    assert set(totals["policy"]) == {"baseline", "lookahead"}
+    per_route = pd.read_csv(cmp / "routes.csv")
+    assert set(per_route["route"]) == {"R"}
+    assert (cmp / "R" / "compare.json").exists()
+    base = totals[(totals["policy"] == "baseline") & (totals["metric"] == "passenger_seconds")].iloc[0]
+    route = per_route[(per_route["policy"] == "baseline") & (per_route["metric"] == "passenger_seconds")].iloc[0]
+    assert base["mean"] == pytest.approx(route["mean"])  # one route: the total is the route

@@ -90,8 +90,11 @@ def routes(
 @gtfs_app.command("import")
 def import_(
     feed: FeedArg,
-    route: Annotated[str, typer.Option(help="route_id, or a route_short_name that names one route")],
-    out: Annotated[Path, typer.Option(help="scenario file to write (TOML): new, or an earlier import and --overwrite")],
+    out: Annotated[Path, typer.Option(help="scenario file to write (TOML): new, or an earlier import and --overwrite; "
+                                           "with --all a folder")],
+    route: Annotated[str | None, typer.Option(help="route_id, or a route_short_name that names one route")] = None,
+    all_routes: Annotated[bool, typer.Option("--all", help="every route that can be a scenario: one file each in "
+                                                           "the folder --out, and routes.csv")] = False,
     overwrite: Annotated[bool, typer.Option("--overwrite", help="replace an earlier import in --out")] = False,
     date: Annotated[str | None, typer.Option(help="service date YYYY-MM-DD (default: busiest day of the first week)")]
     = None,
@@ -110,6 +113,15 @@ def import_(
 
     if not zone_half_width > 0:
         raise ConfigError(f"--zone-half-width must be above 0 m, got {zone_half_width:g}")
+    if all_routes:
+        given = [flag for flag, value in (("--route", route), ("--date", date), ("--pattern", pattern),
+                                          ("--start", start), ("--end", end), ("--demand", demand)) if value]
+        if given:
+            raise ConfigError(f"--all imports every route with its defaults; leave out {', '.join(given)}")
+        _import_all(feed, out, overwrite, loop_distance, Assumptions(zone_half_width_m=zone_half_width))
+        return
+    if route is None:
+        raise ConfigError("--route is required (or --all for every route)")
     check_out_file(out, "gtfs import", IMPORT_FIRST_LINE, overwrite=overwrite)
     with _flags():
         result = import_route(feed, route, date=date, pattern=pattern, start=start, end=end, dist_units=dist_units,
@@ -126,6 +138,36 @@ def import_(
     for line in result.warnings:
         _err.print(f"warning: {line}", markup=False, highlight=False, soft_wrap=True)
     _out.print(f"check it with: safestop scenario show {out}", markup=False, highlight=False, soft_wrap=True)
+
+
+def _import_all(feed: Path, out: Path, overwrite: bool, loop_distance: float, assumptions: object) -> None:
+    """``gtfs import --all``: a scenario a route in the folder ``out``, routes.csv, and the summary."""
+    from safestop.gtfs.importer import Assumptions, load_feed
+    from safestop.gtfs.network import import_network, routes_csv
+    from safestop.io import atomic_dir, check_out
+
+    assert isinstance(assumptions, Assumptions)
+    check_out(out, "gtfs import --all", overwrite=overwrite)
+    with _flags():
+        fd = load_feed(feed)
+        rows = import_network(fd, loop_distance_m=loop_distance, assumptions=assumptions)
+    made = [(r, imp) for r, imp in rows if imp is not None]
+    with atomic_dir(out, "gtfs import --all", overwrite=overwrite) as tmp:
+        for row, imp in made:
+            (tmp / row.file).write_text(imp.to_toml(), encoding="utf-8")
+        (tmp / "routes.csv").write_text(routes_csv([r for r, _ in rows]), encoding="utf-8")
+    print_table(("route", "name", "kind", "stops", "trips", "buses", "headway (min)", "loop (km)", "warnings",
+                 "left out because"),
+                [(r.route_id, r.label_short(), r.kind, str(r.stops or ""), str(r.trips or ""), str(r.buses or ""),
+                  "" if not r.headway_s else f"{r.headway_s / 60:.0f}",
+                  f"{r.loop_length_m / 1000:.1f}" if r.loop_length_m else "", str(len(r.warnings) or ""),
+                  r.left_out) for r, _ in rows],
+                title=f"{feed.name}: {len(made)} of {len(rows)} routes imported")
+    _out.print(f"wrote {out}: {len(made)} scenario files and routes.csv (each route's kind, stops, buses, headway, "
+               "loop length, warnings, or why it was left out)", markup=False, highlight=False, soft_wrap=True)
+    if made:
+        _out.print(f"compare them with: safestop compare --scenario {out} --policies baseline,lookahead --runs 3",
+                   markup=False, highlight=False, soft_wrap=True)
 
 
 # the import's fields (FieldError.field) and the flags that set them

@@ -248,12 +248,31 @@ def compare(
     from safestop.io import check_out
 
     _runs(runs)
-    check_out(out, "compare", overwrite=overwrite)
     draw = _figures(figures)
     look = None if horizon is None else parse_horizon(horizon)
+    if Path(scenario).is_dir():  # a network: one scenario a route (`gtfs import --all`)
+        _compare_network(Path(scenario), out, overwrite, lambda path, sub: run_cli(
+            path, policies, runs, sub, duration, workers, seed, timing, draw, backend, traffic, horizon=look,
+            overwrite=overwrite, warmup_s=warmup, arrivals=arrivals),
+            f"{policies} {runs} {duration} {seed} {horizon} {backend} {traffic} {warmup} {arrivals}")
+        return
+    check_out(out, "compare", overwrite=overwrite)
     _check_duration(load_scenario(scenario), duration, allow_idle)
     run_cli(scenario, policies, runs, out, duration, workers, seed, timing, draw, backend, traffic,
             horizon=look, overwrite=overwrite, warmup_s=warmup, arrivals=arrivals)
+
+
+def _compare_network(folder: Path, out: Path, overwrite: bool, run_route: Any, key_text: str) -> None:
+    """``compare --scenario FOLDER``: every route's compare, then the network's totals."""
+    from safestop.experiments.network import compare_folder
+
+    totals = compare_folder(folder, out, run_route, key_text=key_text, overwrite=overwrite, echo=echo)
+    rows = [(r.policy, r.metric, f"{r.mean:,.1f} [{r.ci_low:,.1f}, {r.ci_high:,.1f}]",
+             f"{r.difference_pct:+.1f} % [{r.difference_ci_low:+.1f}, {r.difference_ci_high:+.1f}]")
+            for r in totals.itertuples()]
+    print_table(("policy", "measure", "network total", "vs the first policy (paired)"), rows,
+                title=f"{folder.name}: every route added up, seed by seed")
+    echo(f"wrote {out}: one compare a route, routes.csv (each route's means), totals.csv (the network's)")
 
 
 @app.command()

@@ -297,6 +297,12 @@ def import_route(
     far: int | None = None
     if loops:
         pat = _choose_pattern(loops, pattern, active)
+        other = [(p, t) for p in pats if p is not pat for t in p.trips if t.service_id in active]
+        if other:
+            p, t = other[0]
+            notes.append(f"{len(other)} trip(s) of the route's other stop patterns left out that day (e.g. "
+                         f"{t.trip_id}: {fd.stop_name(p.stop_ids[0])} -> {fd.stop_name(p.stop_ids[-1])}, "
+                         f"{len(p.stop_ids)} stops{', a loop' if p.loop else ''})")
     else:
         chosen = _choose_pair(pairs, pattern, active)
         # The home terminal (the depot) is where the buses start their cycles: of the two ends, the one
