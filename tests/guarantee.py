@@ -6,9 +6,10 @@ horizon) over the whole service day on paired seeds (common random numbers) and 
 paired difference, and whether it leaves more riders never picked up beyond it.
 
 Run as a script for the table of every loop pattern of the shipped feeds (docs/gtfs.md, "The
-guarantee today"; several minutes)::
+guarantee today"; several minutes), or of every out-and-back route (``--kind out-and-back``, one
+cycle a bus, the route's default import; about two minutes a route)::
 
-    PYTHONPATH=src:tests python tests/guarantee.py [--seeds 3]
+    PYTHONPATH=src:tests python tests/guarantee.py [--seeds 3] [--kind loop|out-and-back|all] [--feed cairns]
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from safestop.gtfs.importer import import_route, list_routes, load_feed
+from safestop.gtfs.importer import import_route, list_routes, load_feed, route_kinds
 from safestop.model.scenario import Scenario
 from safestop.policies import make_policy
 from safestop.sim.simulator import BuiltinPlant, simulate
@@ -97,6 +98,17 @@ def shipped_loops() -> list[tuple[str, str, int]]:
     return out
 
 
+def shipped_out_and_back(feed_filter: str = "") -> list[tuple[str, str, str]]:
+    """(feed file, route_id, "") of every out-and-back route of the feeds in tests/data/gtfs (imported with defaults)."""
+    out = []
+    for path in sorted(FEEDS.glob("*.zip")):
+        if feed_filter and feed_filter not in path.name:
+            continue
+        fd = load_feed(path)
+        out += [(path.name, k.route_id, "") for k in route_kinds(fd) if k.kind == "out-and-back"]
+    return out
+
+
 def _ci(t: tuple[float, float, float], digits: int = 0) -> str:
     m, lo, hi = t
     return f"{m:,.{digits}f} [{lo:,.{digits}f}, {hi:,.{digits}f}]"
@@ -105,21 +117,30 @@ def _ci(t: tuple[float, float, float], digits: int = 0) -> str:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--kind", choices=("loop", "out-and-back", "all"), default="loop",
+                        help="loop patterns (docs/gtfs.md's first table), out-and-back routes (the second), or both")
+    parser.add_argument("--feed", default="", help="only the feeds whose file name contains this")
     args = parser.parse_args(argv)
+    cases: list[tuple[str, str, int | str]] = []
+    if args.kind in ("loop", "all"):
+        cases += [c for c in shipped_loops() if args.feed in c[0]]
+    if args.kind in ("out-and-back", "all"):
+        cases += list(shipped_out_and_back(args.feed))
     print("| feed | route, pattern | trips | service (h) | baseline pax-s | lookahead pax-s | lookahead vs baseline "
           "(%) | never picked up, baseline | lookahead | holds |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for feed, route, pattern in shipped_loops():
+    for feed, route, pattern in cases:
+        name = f"{route} p{pattern}" if pattern != "" else f"{route} (out and back)"
         try:
-            imp = import_route(FEEDS / feed, route, pattern=str(pattern))
+            imp = import_route(FEEDS / feed, route, pattern=None if pattern == "" else str(pattern))
         except Exception as exc:  # the import refuses some patterns; the table says why
-            print(f"| {feed} | {route} p{pattern} | | | import refused: {exc} | | | | | |")
+            print(f"| {feed} | {name} | | | import refused: {exc} | | | | | |")
             sys.stdout.flush()
             continue
         sc = imp.scenario
-        v = check(sc, args.seeds, name=f"{route} p{pattern}")
+        v = check(sc, args.seeds, name=name)
         verdict = "yes" if v.holds else ("no: pax-s" if not v.passenger_seconds_hold else "no: never served")
-        print(f"| {feed} | {route} p{pattern} | {len(sc.timetable.trips or [])} | {v.duration_s / 3600:.1f} | "
+        print(f"| {feed} | {name} | {len(sc.timetable.trips or [])} | {v.duration_s / 3600:.1f} | "
               f"{_ci(v.baseline_pax_s)} | {_ci(v.lookahead_pax_s)} | {_ci(v.difference_pct, 1)} | "
               f"{_ci(v.baseline_never, 1)} | {_ci(v.lookahead_never, 1)} | {verdict} |")
         sys.stdout.flush()

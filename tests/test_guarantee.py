@@ -88,3 +88,43 @@ def test_fast_first_slack_last_timetables_hold(tmp_path: Path, n_stops: int, fas
     assert imp.scenario.route.segment_speeds_mps is not None
     v = check(imp.scenario, seeds=3)
     assert v.holds, v
+
+
+# --- out-and-back routes (issue 22): one cycle a bus, the far terminal's layover a scheduled dwell -----------
+def _out_back(tmp_path: Path, name: str, **kw: object):
+    from test_gtfs_out_and_back import out_back_feed
+
+    return import_route(write_feed(tmp_path / f"{name}.zip", out_back_feed(**kw)), "R", date=DATE)  # type: ignore[arg-type]
+
+
+def test_a_small_out_and_back_route_holds(tmp_path: Path) -> None:
+    """Two buses on blocks, zero dwell at the street stops, a 9 min layover at the far terminal."""
+    imp = _out_back(tmp_path, "small", blocks=True, headway_s=900, cycles=3)
+    assert imp.kind == "out-and-back" and imp.scenario.timetable.buses == 2
+    v = check(imp.scenario, seeds=3)
+    assert v.holds, v
+
+
+@pytest.mark.slow
+@settings(max_examples=3, deadline=None, derandomize=True, database=None,
+          phases=[Phase.generate],  # a failing run is minutes of simulation: report it, do not shrink it
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(blocks=st.booleans(), headway_s=st.sampled_from([600, 900, 1800]), layover_s=st.sampled_from([120, 300, 900]),
+       interline=st.booleans())
+def test_out_and_back_timetables_hold(tmp_path: Path, blocks: bool, headway_s: int, layover_s: int,
+                                      interline: bool) -> None:
+    imp = _out_back(tmp_path, f"ob-{blocks}-{headway_s}-{layover_s}-{interline}", blocks=blocks, headway_s=headway_s,
+                    layover_s=layover_s, cycles=max(3, 7200 // headway_s), interline=interline and blocks)
+    v = check(imp.scenario, seeds=3)
+    assert v.holds, v
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("route", ["122", "130"])
+def test_cairns_out_and_back_routes_hold_over_their_day(route: str) -> None:
+    from test_gtfs import CAIRNS
+
+    imp = import_route(CAIRNS, route)
+    assert imp.kind == "out-and-back"
+    v = check(imp.scenario, seeds=3)
+    assert v.holds, v
