@@ -99,7 +99,7 @@ def shipped_loops() -> list[tuple[str, str, int]]:
 
 
 def shipped_out_and_back(feed_filter: str = "") -> list[tuple[str, str, str]]:
-    """(feed file, route_id, "") of every out-and-back route of the feeds in tests/data/gtfs (imported with defaults)."""
+    """(feed file, route_id, "") of every out-and-back route of the feeds in tests/data/gtfs (default imports)."""
     out = []
     for path in sorted(FEEDS.glob("*.zip")):
         if feed_filter and feed_filter not in path.name:

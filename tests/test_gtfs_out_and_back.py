@@ -247,3 +247,46 @@ def test_a_whole_network_is_imported_and_compared(tmp_path: Path, capsys) -> Non
     base = totals[(totals["policy"] == "baseline") & (totals["metric"] == "passenger_seconds")].iloc[0]
     route = per_route[(per_route["policy"] == "baseline") & (per_route["metric"] == "passenger_seconds")].iloc[0]
     assert base["mean"] == pytest.approx(route["mean"])  # one route: the total is the route
+
+
+def test_a_sweep_runs_on_every_route_of_a_network_and_adds_them_up(tmp_path: Path, capsys) -> None:
+    import shutil
+
+    import pandas as pd
+
+    from test_gtfs_real_routes import ring_feed
+
+    net = tmp_path / "net"
+    main(["gtfs", "import", str(write_feed(tmp_path / "net.zip", out_back_feed(blocks=True))), "--all", "--out",
+          str(net)])
+    ring = tmp_path / "ring.toml"
+    main(["gtfs", "import", str(write_feed(tmp_path / "ring.zip", ring_feed(trips=4))), "--route", "R", "--date", DATE,
+          "--out", str(ring)])
+    shutil.copy(ring, net / "ring.toml")
+    sweep = tmp_path / "net-sweep.toml"
+    sweep.write_text('name = "net"\nscenario = "net"\nduration_s = 900\nrecord_timing = false\n'
+                     'policies = ["baseline", "no-control"]\nseeds = [0, 1]\n\n[[grid]]\n"demand.scale" = [0.5, 1.0]\n')
+    capsys.readouterr()
+    out = tmp_path / "out"
+    main(["sweep", "run", str(sweep), "--out", str(out), "--scheduler", "synchronous"])
+    text = capsys.readouterr().out
+    assert "every route added up" in text
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == [
+        "R", "network.json", "ring", "routes.csv", "totals.csv"]
+    per_route = pd.read_csv(out / "routes.csv")
+    totals = pd.read_csv(out / "totals.csv")
+    assert set(per_route["route"]) == {"R", "ring"} and (per_route["runs"] == 2).all()
+    assert len(totals) == 2 * 2 * 2 and (totals["seeds"] == 2).all()  # policies x points x measures
+    for _, row in totals.iterrows():
+        parts = per_route[(per_route["policy"] == row["policy"]) & (per_route["demand.scale"] == row["demand.scale"])
+                          & (per_route["metric"] == row["metric"])]
+        assert len(parts) == 2 and row["mean"] == pytest.approx(parts["mean"].sum())  # every seed on both routes
+    # each route's store is a sweep store: it resumes (nothing to run again) and reports
+    main(["sweep", "run", str(sweep), "--out", str(out), "--scheduler", "synchronous"])
+    assert "8 runs, 8 already done; 0 to run" in " ".join(capsys.readouterr().err.split())
+    main(["sweep", "report", str(out)])
+    assert (out / "R" / "report" / "report.md").exists() and (out / "ring" / "report" / "report.md").exists()
+    # the network's folder is not a route's store: a route's store is refused as the network's --out
+    with pytest.raises(SystemExit) as exc:
+        main(["sweep", "run", str(sweep), "--out", str(out / "R"), "--scheduler", "synchronous"])
+    assert exc.value.code == 2 and "Traceback" not in capsys.readouterr().err

@@ -480,3 +480,67 @@ def test_the_square_and_google_feeds_still_import_as_before(tmp_path: Path) -> N
     assert imp.scenario.n_stops == 4
     with pytest.raises(GtfsError, match="is not a loop"):
         import_route(GOOGLE, "STBA")  # CITY, out and back, is a cycle now (issue 22)
+
+
+# --- issue 22, item 5: the start-up -------------------------------------------------------------
+def test_the_first_trips_are_checked_and_the_summary_says_what_they_meet(tmp_path: Path, capsys) -> None:
+    """A 12-stop ring with 600 s runs (a 2 h loop) and a bus every 600 s: the first bus meets up to 2 h of riders."""
+    path = write_feed(tmp_path / "long.zip", ring_feed(runs_s=[600] * 12, trips=24))
+    imp = import_route(path, "R", date=DATE)
+    sc = imp.scenario
+    note = next(n for n in imp.notes if n.startswith("start-up:"))
+    # the first trip meets every stop's riders since time 0: Poisson batches of the same rate, up to its departure
+    trip0 = (sc.timetable.trips or [])[0]
+    per_batch = sc.demand.rate_per_h * sc.demand.period_s / 3600
+    met = sum(per_batch * (d // sc.demand.period_s) for d in trip0.departure_s)
+    assert f"the first trip (06:00:00) meets {met:.0f} riders" in note, note
+    assert "a trip in mid-service meets" in note and "behind" in note
+    warning = next(w for w in imp.warnings if w.startswith("start-up:"))
+    assert "of the first" in warning and "trips fill" in warning and "after_virtual_bus" in warning
+    # and the steady-state check still says nothing: a bus every headway meets a headway's riders
+    assert not any("fills the buses" in w for w in imp.warnings)
+    # the simulation agrees: the baseline leaves riders behind on the first trips, and on them only
+    result = simulate(make_policy("baseline"), BuiltinPlant(sc), seed=0, record_timing=False)
+    deps = result.tables["departures"]
+    left = deps.groupby("trip")["left_behind"].sum()
+    assert left.iloc[0] > 0 and left.iloc[len(left) // 2:].sum() == 0
+    assert "it leaves about" in note and "the first bus to leave no one behind is trip" in note
+    # the CLI prints the note in the summary and the warning on standard error
+    out = tmp_path / "long.toml"
+    main(["gtfs", "import", str(path), "--route", "R", "--date", DATE, "--out", str(out)])
+    captured = capsys.readouterr()
+    assert "start-up: riders gather at every stop from time 0" in captured.out
+    assert "warning: start-up:" in captured.err
+    assert "# warning: start-up:" in out.read_text()
+
+
+def test_a_short_loop_meets_few_riders_at_start_up_without_a_warning(tmp_path: Path) -> None:
+    imp = import_route(write_feed(tmp_path / "ring.zip", ring_feed(runs_s=[30] * 12)), "R", date=DATE)
+    note = next(n for n in imp.notes if n.startswith("start-up:"))
+    assert "it leaves no one behind on average" in note, note
+    assert not any(w.startswith("start-up:") for w in imp.warnings)
+
+
+# --- issue 22, item 6: ridership counts with holes and counts after the service -------------------
+def test_missing_hours_and_counts_after_the_service_get_a_line_each(tmp_path: Path) -> None:
+    rows = ["stop_id,hour,boardings"]
+    for m in range(12):
+        for hour in (6, 7, 8, 9, 10):
+            if (m, hour) in ((3, 7), (5, 8)):
+                continue  # no row: the stop gets no riders that hour
+            rows.append(f"S{m},{hour},{10 + m}")
+    csv_path = tmp_path / "holes.csv"
+    csv_path.write_text("\n".join(rows) + "\n")
+    # 18 trips from 06:00 every 600 s, 1440 s a loop: the service ends 09:14, so 10:00-11:00 is after it
+    imp = import_route(write_feed(tmp_path / "ring.zip", ring_feed()), "R", date=DATE, demand=csv_path)
+    holes = [n for n in imp.notes if "have no row" in n]
+    assert holes == ["--demand: 2 stop-hours between the table's first and last hour have no row, so no riders "
+                     "arrive then (rate 0; e.g. stop S3 at 07:00)"]
+    late = [n for n in imp.notes if "after the end of service" in n]
+    assert len(late) == 1 and late[0].startswith(f"--demand: {sum(10 + m for m in range(12))} riders counted from "
+                                                 "10:00 to 11:00, after the end of service (09:14:00)"), late
+    rates = imp.scenario.demand.hourly_rates_per_h
+    assert rates is not None and rates[3][1] == 0.0 and rates[5][2] == 0.0
+    # the shipped example has neither
+    clean = import_route(write_feed(tmp_path / "ring2.zip", ring_feed()), "R", date=DATE, demand=EXAMPLE_CSV)
+    assert not any("have no row" in n or "after the end of service" in n for n in clean.notes)

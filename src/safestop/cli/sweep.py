@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 from rich.console import Console
 
+from safestop.errors import ConfigError
 from safestop.experiments.sweep.plan import SweepPlan, plan_sweep
 from safestop.experiments.sweep.spec import BUILTIN_SWEEPS, SweepFile, builtin_sweep_text, load_sweep
 
@@ -230,15 +231,36 @@ def sweep_run(
     scheduler: Annotated[str | None, typer.Option(
         help="run on an existing Dask cluster (tcp://HOST:PORT), or 'synchronous' in this process")] = None,
     retry_failed: Annotated[bool, typer.Option("--retry-failed", help="run failed runs again")] = False,
+    scenario: Annotated[Path | None, typer.Option(
+        help="run on this scenario file instead of the sweep's, or on every route of a folder written by "
+             "`safestop gtfs import --all` (one store a route in --out, routes.csv and totals.csv)")] = None,
 ) -> None:
     """Run a sweep into a result folder; kill it at any time and run the same command to finish it.
 
     Exit status 0 when every run of the sweep is done, 1 if some failed (they are recorded with
-    their error under failed/), 2 for a bad sweep file or option.
+    their error under failed/), 2 for a bad sweep file or option. A sweep whose scenario is a
+    folder of scenarios (`gtfs import --all`) runs on every route of it.
     """
+    sweep_file, source, text, folder = load_sweep(sweep)
+    if scenario is not None:
+        sweep_file, folder = sweep_file.model_copy(update={"scenario": str(scenario)}), None
+    target = Path(sweep_file.scenario) if folder is None else folder / sweep_file.scenario
+    if target.is_dir():
+        _run_network(sweep_file, source, text, target, out, overwrite, workers, scheduler, retry_failed)
+        return
+    plan = plan_sweep(sweep_file, source, text, folder)
+    failed = _run_one(plan, out, overwrite, workers, scheduler, retry_failed)
+    if failed:
+        _err.print(f"{failed} run(s) failed: their errors are in {out / 'failed'}; "
+                   "fix the cause and run again with --retry-failed")
+        raise SystemExit(1)  # not typer.Exit: without standalone mode Click returns its code instead
+
+
+def _run_one(plan: SweepPlan, out: Path, overwrite: bool, workers: int | None, scheduler: str | None,
+             retry_failed: bool) -> int:
+    """Run one plan into its store at ``out``, with its progress; returns how many runs failed."""
     from safestop.experiments.sweep.execute import run_sweep
 
-    plan = load_plan(sweep)
     progress = _Progress(plan.sweep.name, plan)
     try:
         counts = run_sweep(plan, out, scheduler=scheduler, workers=workers, retry_failed=retry_failed,
@@ -255,10 +277,47 @@ def sweep_run(
     rate = f" in {_duration(counts.elapsed_s)}" if counts.to_run else ""
     _out.print(f"{out}: {counts.present + counts.done} of {counts.total} runs done ({counts.done} now{rate}), "
                f"{failed} failed")
+    return failed
+
+
+def _run_network(sweep_file: SweepFile, source: str, text: str, scenarios: Path, out: Path, overwrite: bool,
+                 workers: int | None, scheduler: str | None, retry_failed: bool) -> None:
+    """``sweep run`` on a folder of scenarios: the sweep on every route, then the routes added up."""
+    from safestop.experiments.sweep.network import network_key, network_plans, write_network
+    from safestop.io import claim_folder
+
+    plans = network_plans(sweep_file, source, text, scenarios)  # every route's plan checked before any run
+    claim_folder(out, "sweep run", key=network_key(plans), name=f"{sweep_file.name} on {scenarios.name}",
+                 overwrite=overwrite)
+    failed = 0
+    for n, (route, plan) in enumerate(plans):
+        _err.print(f"route {n + 1} of {len(plans)}: {route}", highlight=False, soft_wrap=True)
+        failed += _run_one(plan, out / route, False, workers, scheduler, retry_failed)
+    write_network(out, scenarios, plans)
+    _network_totals(out, [r for r, _ in plans], scenarios.name)
     if failed:
-        _err.print(f"{failed} run(s) failed: their errors are in {out / 'failed'}; "
+        _err.print(f"{failed} run(s) failed: their errors are in {out}/ROUTE/failed; "
                    "fix the cause and run again with --retry-failed")
-        raise SystemExit(1)  # not typer.Exit: without standalone mode Click returns its code instead
+        raise SystemExit(1)
+
+
+def _network_totals(out: Path, routes: list[str], name: str) -> None:
+    """Write a network sweep's routes.csv and totals.csv into ``out`` and print the totals."""
+    from safestop.console import print_table
+    from safestop.experiments.sweep.network import network_tables
+    from safestop.io import atomic_write_text
+
+    per_route, totals = network_tables(out, routes)
+    atomic_write_text(out / "routes.csv", per_route.to_csv(index=False))
+    atomic_write_text(out / "totals.csv", totals.to_csv(index=False))
+    swept = [c for c in totals.columns if c not in ("policy", "policy_params", "metric", "mean", "ci_low", "ci_high",
+                                                    "seeds")]
+    print_table(("policy", *swept, "measure", "network total", "seeds"),
+                [(str(r["policy"]), *(str(r[c]) for c in swept), str(r["metric"]),
+                  f"{r['mean']:,.1f} [{r['ci_low']:,.1f}, {r['ci_high']:,.1f}]", str(r["seeds"]))
+                 for _, r in totals.iterrows()],
+                title=f"{name}: every route added up, seed by seed")
+    _out.print(f"wrote {out}: one sweep store a route, routes.csv (each route's means), totals.csv (the network's)")
 
 
 @sweep_app.command("report")
@@ -269,7 +328,17 @@ def sweep_report(
     overwrite: Annotated[bool, typer.Option("--overwrite", help="replace an earlier report in --out")] = False,
 ) -> None:
     """Write the sweep's report: tidy runs table, aggregates with 95% intervals, plots, HTML and Markdown."""
+    from safestop.experiments.sweep.network import read_network
     from safestop.experiments.sweep.report import write_report
 
+    routes = read_network(folder)
+    if routes is not None:  # a network: each route's report in its store, and the totals again
+        if out is not None:
+            raise ConfigError(f"{folder} is a network sweep: its reports go into each route's folder; leave out --out")
+        for route in routes:
+            target = write_report(folder / route, None, overwrite=overwrite)
+            _out.print(f"wrote {target}")
+        _network_totals(folder, routes, folder.name)
+        return
     target = write_report(folder, out, overwrite=overwrite)
     _out.print(f"wrote {target}: report.html, report.md, runs.parquet/csv, aggregates.parquet/csv")

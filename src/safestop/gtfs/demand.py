@@ -51,6 +51,8 @@ class LoadProfile:
     mean: np.ndarray
     full_probability: np.ndarray
     capacity: int
+    left_behind: np.ndarray | None = None
+    """Mean riders the bus leaves behind at each stop (it was full): the queue the next bus finds on top."""
 
     @property
     def peak_stop(self) -> int:
@@ -100,16 +102,19 @@ def load_profile(boardings: Sequence[float], alighting_at: AlightingAt, capacity
     size = capacity + 1
     cache = {} if cache is None else cache
     state = np.eye(1, size)[0]
-    means, full = [], []
+    loads = np.arange(size)
+    means, full, left = [], [], []
     for m, b in enumerate(boardings):
         if m:
             if m not in cache:
                 cache[m] = _alighting_matrix(m, alighting_at, capacity)
             state = state @ cache[m]
+        before = float(state @ loads)
         state = _board(state, float(b), capacity)
-        means.append(float(state @ np.arange(size)))
+        means.append(float(state @ loads))
         full.append(float(state[capacity]))
-    return LoadProfile(np.array(means), np.array(full), capacity)
+        left.append(max(float(b) - (means[-1] - before), 0.0))
+    return LoadProfile(np.array(means), np.array(full), capacity, np.array(left))
 
 
 def default_rate_per_h(n_stops: int, headway_s: float, alighting_at: AlightingAt, capacity: int,
@@ -146,6 +151,8 @@ class DemandTable:
     alighting_share: dict[str, float] | None
     alightings: dict[str, float] | None
     """stop_id: riders counted alighting over the whole table (shares are derived from them)."""
+    missing: tuple[tuple[str, int], ...] = ()
+    """(stop_id, hour) of every hour between the table's first and last without a row for that stop (rate 0)."""
 
     @property
     def hours(self) -> int:
@@ -218,8 +225,9 @@ def read_demand_csv(path: Path | str) -> DemandTable:
     first, last = min(h for _, h in cells), max(h for _, h in cells)
     stops = list(dict.fromkeys(s for s, _ in cells))
     rates = {s: [cells.get((s, h), 0.0) for h in range(first, last + 1)] for s in stops}
+    holes = tuple((s, h) for s in stops for h in range(first, last + 1) if (s, h) not in cells)
     return DemandTable(str(src.name), first, rates, shares if "alighting_share" in header else None,
-                       offs if "alightings" in header else None)
+                       offs if "alightings" in header else None, holes)
 
 
 def _number(text: str | None, where: str) -> float:

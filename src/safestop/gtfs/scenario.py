@@ -237,6 +237,10 @@ def scenario_data(fd: Feed, route_id: str, label: str, day: str, pat: Pattern, k
     fill, peak_note = _fill_warnings(demand, alighting, a.capacity, starts, per_headway, origin, stop_names,
                                      demand_label)
     warnings += fill
+    startup_warnings, startup_note = _startup_check(demand, alighting, a.capacity, dep, origin, stop_names,
+                                                    demand_label)
+    warnings += startup_warnings
+    notes.append(startup_note)
     if demand_table is not None:
         notes.append(peak_note)
     short = _text_short(fd, route_id)
@@ -364,6 +368,11 @@ def _table_demand(table: DemandTable, stop_ids: list[str], names: list[str], ori
     if absent:
         notes.append(f"--demand: {len(absent)} stops have no counts, so no riders: {', '.join(absent[:4])}"
                      f"{', ...' if len(absent) > 4 else ''}")
+    gaps = [(s, h) for s, h in table.missing if s in known]
+    if gaps:
+        s, h = gaps[0]
+        notes.append(f"--demand: {len(gaps)} stop-hours between the table's first and last hour have no row, so no "
+                     f"riders arrive then (rate 0; e.g. stop {s} at {h:02d}:00)")
     zero = [0.0] * table.hours
     rows = [[round(r / served[s], 4) for r in table.rates_per_h.get(s, zero)] for s in stop_ids]
     start_s = table.first_hour * 3600 - origin
@@ -374,6 +383,12 @@ def _table_demand(table: DemandTable, stop_ids: list[str], names: list[str], ori
         notes.append(f"--demand: the counts cover {format_clock(origin + covered[0])} to "
                      f"{format_clock(origin + covered[1])}, the service {format_clock(origin)} to "
                      f"{format_clock(origin + last_s)}: no riders arrive outside the counts")
+    ends = (origin + last_s) / 3600
+    after = [h for h in range(table.first_hour, table.first_hour + table.hours) if h >= ends]
+    late = sum(table.rates_per_h.get(s, zero)[h - table.first_hour] for s in known for h in after)
+    if late > 0:
+        notes.append(f"--demand: {late:.0f} riders counted from {after[0]:02d}:00 to {after[-1] + 1:02d}:00, after the "
+                     f"end of service ({format_clock(origin + last_s)}): the scenario ends before them")
     alighting: dict[str, object] = {}
     if table.alighting_share is not None:
         alighting = {"share": [1.0] + [table.alighting_share.get(s, 0.0) for s in stop_ids[1:]]}
@@ -430,6 +445,77 @@ def _fill_warnings(demand: dict[str, object], alighting: dict[str, object], capa
             f"than {FULL_PROBABILITY:.0%} of the time (worst: the {format_clock(origin + start)} trip, {gap} s after "
             f"the previous one, expected load {mean:.0f} of {capacity} leaving {names[stop]}, full {p_full:.0%}); "
             "riders will be left behind"], note
+
+
+STARTUP_TRIPS = 12
+"""The start-up check follows at most this many first trips (it stops once they leave no one behind)."""
+
+
+def _gathered(dem: object, stop: int, t0: float, t1: float) -> float:
+    """Mean riders arriving at ``stop`` in the batches of ``(t0, t1]`` (scenario seconds)."""
+    from safestop.model.scenario import DemandConfig
+
+    assert isinstance(dem, DemandConfig)
+    p = dem.period_s
+    first = int(t0 // p + 1) * p
+    return float(sum(dem.batch_key(t, stop) for t in range(first, int(t1) + 1, p)))
+
+
+def _startup_check(demand: dict[str, object], alighting: dict[str, object], capacity: int, dep: np.ndarray,
+                   origin: int, names: list[str], label: str) -> tuple[list[str], str]:
+    """The first trips: riders gather at every stop from time 0, so the first bus meets more than a headway's.
+
+    Trip by trip from the first, each stop's queue is the riders arriving since the previous trip
+    left it (since time 0 for the first trip) plus those the previous trip left behind (its
+    expected overflow, :attr:`LoadProfile.left_behind`); the check stops once a trip leaves no one
+    behind on average, after at most :data:`STARTUP_TRIPS`. Returns a warning if one of them
+    fills, and a note for the summary with the riders the first trip meets.
+    """
+    from safestop.model.scenario import DemandConfig
+
+    dem = DemandConfig.model_validate(demand)
+    ali = AlightingConfig.model_validate(alighting)
+    n_trips, n = dep.shape
+    order = np.argsort(dep[:, 0], kind="stable")
+    cache: dict[int, np.ndarray] = {}
+    since = np.zeros(n)
+    carry = np.zeros(n)
+    checked: list[tuple[int, float, float, float, int, float]] = []  # (trip, met, P full, mean peak, stop, left)
+    for k, i in enumerate(order[:STARTUP_TRIPS].tolist()):
+        queue = [_gathered(dem, m, since[m], dep[i, m]) + carry[m] for m in range(n)]
+        prof = load_profile(queue, ali.distribution_at, capacity, cache)
+        assert prof.left_behind is not None
+        carry = prof.left_behind
+        since = np.maximum(since, dep[i])
+        checked.append((i, float(sum(queue)), prof.peak_full_probability, prof.peak_mean, prof.peak_stop,
+                        float(carry.sum())))
+        if k >= 1 and carry.sum() < 0.5:
+            break
+    first, met, _, _, _, _ = checked[0]
+    usual = ""
+    if n_trips > 1:
+        j = int(order[n_trips // 2])
+        prev = int(order[n_trips // 2 - 1])
+        typical = sum(_gathered(dem, m, dep[prev, m], dep[j, m]) for m in range(n))
+        usual = f", a trip in mid-service meets {typical:.0f}"
+    left = checked[0][5]
+    clear = next((k for k, c in enumerate(checked) if c[5] < 0.5), None)
+    until = (f"the first bus to leave no one behind is trip {clear + 1}" if clear is not None else
+             f"the first {len(checked)} trips all leave riders behind")
+    note = (f"start-up: riders gather at every stop from time 0 (startup.arrivals = \"from_start\"), so the first trip "
+            f"({format_clock(origin + int(dep[first, 0]))}) meets {met:.0f} riders under {label}{usual}; "
+            + (f"it leaves about {left:.0f} behind and {until}" if left >= 0.5 else
+               "it leaves no one behind on average"))
+    full = [c for c in checked if c[2] > FULL_PROBABILITY]
+    if not full:
+        return [], note
+    worst = max(full, key=lambda c: c[2])
+    i, w_met, p_full, mean, stop, _ = worst
+    return [f"start-up: {len(full)} of the first {len(checked)} trips fill under {label} (riders gather from time 0, "
+            f"before the first bus; worst: the {format_clock(origin + int(dep[i, 0]))} trip meets {w_met:.0f} riders, "
+            f"expected load {mean:.0f} of {capacity} leaving {names[stop]}, full {p_full:.0%}); the first trip leaves "
+            f"about {left:.0f} riders behind and {until}. startup.arrivals = \"after_virtual_bus\" starts each stop "
+            "one headway before its first bus (docs/model.md)"], note
 
 
 def _text_short(fd: Feed, route_id: str) -> str:
