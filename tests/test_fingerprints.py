@@ -11,10 +11,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import pytest
-
 import numpy as np
 import pandas as pd
+import pytest
 
 from fingerprints import CASES, FLOAT_DECIMALS, fingerprint, table_digest
 
@@ -37,3 +36,46 @@ def test_the_digest_ignores_a_last_bit_and_sees_a_changed_position() -> None:
     moved = table.assign(position_m=[0.0, 5.0, 10.123456789 + 10 ** -FLOAT_DECIMALS])
     assert table_digest(moved) != digest
     assert table_digest(table.assign(bus=[0, 0, 1])) != digest
+
+
+# --- every loop import of the shipped feeds gives the scenario it gave before out-and-back routes (issue 22) ------
+# tests/data/gtfs-loop-imports.json: a digest of each loop pattern's scenario file (its lines but the comments,
+# which name fields the scenario leaves unset), recorded with main's importer before issue 22. The same scenario
+# gives the same tables: the plant and the policies are the built-in scenarios' (the cases above).
+LOOP_IMPORTS = json.loads((Path(__file__).parent / "data" / "gtfs-loop-imports.json").read_text())
+FEEDS = Path(__file__).parent / "data" / "gtfs"
+
+
+def _scenario_digest(text: str) -> str:
+    import hashlib
+
+    return hashlib.sha256("\n".join(line for line in text.splitlines()
+                                    if not line.lstrip().startswith("#")).encode()).hexdigest()[:16]
+
+
+def _loop_import_digests(feed: str) -> dict[str, str]:
+    from safestop.gtfs.importer import import_route, list_routes, load_feed
+
+    fd = load_feed(FEEDS / feed)
+    out = {}
+    for r in list_routes(fd):
+        try:
+            imp = import_route(fd, r.route_id, pattern=str(r.pattern))
+        except Exception as exc:  # the import refuses some patterns (recorded as refused, with the reason)
+            out[f"{feed}/{r.route_id}/p{r.pattern}"] = "refused: " + str(exc)[:80]
+            continue
+        out[f"{feed}/{r.route_id}/p{r.pattern}"] = _scenario_digest(imp.scenario.to_toml())
+    return out
+
+
+def test_cairns_loop_imports_as_before() -> None:
+    got = _loop_import_digests("cairns-translink-2014.zip")
+    assert got == {k: v for k, v in LOOP_IMPORTS.items() if k.startswith("cairns")}
+
+
+@pytest.mark.slow
+def test_every_loop_of_the_shipped_feeds_imports_as_before() -> None:
+    got: dict[str, str] = {}
+    for feed in sorted(p.name for p in FEEDS.glob("*.zip")):
+        got.update(_loop_import_digests(feed))
+    assert got == LOOP_IMPORTS
