@@ -252,6 +252,8 @@ def compare(
     draw = _figures(figures)
     look = None if horizon is None else parse_horizon(horizon)
     if Path(scenario).is_dir():  # a network: one scenario a route (`gtfs import --all`)
+        from safestop.experiments.compare.run import run_cli
+
         _compare_network(Path(scenario), out, overwrite, lambda path, sub: run_cli(
             path, policies, runs, sub, duration, workers, seed, timing, draw, backend, traffic, horizon=look,
             overwrite=overwrite, warmup_s=warmup, arrivals=arrivals),
@@ -259,9 +261,9 @@ def compare(
         return
     check_out(out, "compare", overwrite=overwrite)
     _check_duration(load_scenario(scenario), duration, allow_idle)
-    from safestop.experiments.compare.run import run_cli
+    from safestop.experiments.compare.run import run_cli as run_one
 
-    run_cli(scenario, policies, runs, out, duration, workers, seed, timing, draw, backend, traffic,
+    run_one(scenario, policies, runs, out, duration, workers, seed, timing, draw, backend, traffic,
             horizon=look, overwrite=overwrite, warmup_s=warmup, arrivals=arrivals)
 
 
