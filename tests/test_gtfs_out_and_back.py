@@ -43,12 +43,14 @@ def clock(s: int) -> str:
 
 def out_back_feed(*, blocks: bool, cycles: int = 3, headway_s: int = 1800, layover_s: int = 540,
                   short_turn: bool = False, interline: bool = False, directions: bool = True,
-                  ) -> dict[str, list[list[object]]]:
+                  frequencies: bool = False) -> dict[str, list[list[object]]]:
     """The out-and-back feed: ``cycles`` outbound trips from 08:00 every ``headway_s``, each with its return.
 
     Runs are 120 s a segment, every stop one time (zero dwell), the layover at Far ``layover_s``.
     ``short_turn`` adds a trip Home-A-Mid (no return); ``interline`` puts a trip of route X
-    (Far to X1) in block b0 between the first outbound trip and its return.
+    (Far to X1) in block b0 between the first outbound trip and its return. With ``frequencies``
+    the trips are the templates out0 and in0 and a frequencies.txt row each (``cycles`` trips
+    every ``headway_s``), without blocks.
     """
     stops: list[list[object]] = [["stop_id", "stop_name", "stop_lat", "stop_lon"]]
     stops += [[sid, f"Stop {sid}", LAT0 + north / M_PER_DEG_LAT, LON0 + east * DLON_M] for sid, east, north in STOPS]
@@ -62,7 +64,7 @@ def out_back_feed(*, blocks: bool, cycles: int = 3, headway_s: int = 1800, layov
 
     round_s = 2 * 360 + layover_s
     n_buses = -(-round_s // headway_s)
-    for c in range(cycles):
+    for c in range(1 if frequencies else cycles):
         start = 8 * 3600 + c * headway_s
         block = f"b{c % n_buses}"
         add("R", f"out{c}", block, 0, OUT_STOPS, start)
@@ -71,7 +73,7 @@ def out_back_feed(*, blocks: bool, cycles: int = 3, headway_s: int = 1800, layov
         add("R", "short0", "b9", 0, ["H", "A", "M"], 8 * 3600 + 600)
     if interline:
         add("X", "xtrip", "b0", 0, ["F", "X1"], 8 * 3600 + 360 + 60)
-    return {
+    feed = {
         "agency.txt": [["agency_id", "agency_name", "agency_url", "agency_timezone"],
                        ["T", "Test Transit", "https://example.org", "Europe/Rome"]],
         "routes.txt": [["route_id", "route_short_name", "route_long_name", "route_type"],
@@ -82,6 +84,13 @@ def out_back_feed(*, blocks: bool, cycles: int = 3, headway_s: int = 1800, layov
         "stops.txt": stops,
         "stop_times.txt": st,
     }
+    if frequencies:
+        first = 8 * 3600
+        feed["frequencies.txt"] = [["trip_id", "start_time", "end_time", "headway_secs"],
+                                   ["out0", clock(first), clock(first + cycles * headway_s), headway_s],
+                                   ["in0", clock(first + 360 + layover_s),
+                                    clock(first + 360 + layover_s + cycles * headway_s), headway_s]]
+    return feed
 
 
 def _import(tmp_path: Path, name: str = "ob", **kw: object):
@@ -290,3 +299,14 @@ def test_a_sweep_runs_on_every_route_of_a_network_and_adds_them_up(tmp_path: Pat
     with pytest.raises(SystemExit) as exc:
         main(["sweep", "run", str(sweep), "--out", str(out / "R"), "--scheduler", "synchronous"])
     assert exc.value.code == 2 and "Traceback" not in capsys.readouterr().err
+
+
+def test_frequencies_pair_into_cycles_by_the_timetable(tmp_path: Path) -> None:
+    imp = _import(tmp_path, "freq", blocks=False, frequencies=True, headway_s=900, cycles=4)
+    trips = imp.scenario.timetable.trips or []
+    assert imp.kind == "out-and-back" and len(trips) == 4
+    assert all("out0-freq" in t.label and "in0-freq" in t.label for t in trips)
+    assert [t.arrival_s[0] for t in trips] == [0, 900, 1800, 2700]
+    assert all(t.departure_s[3] - t.arrival_s[3] == 540 for t in trips)  # the layover at the far terminal
+    assert imp.scenario.timetable.buses == 2
+    assert any("the first inbound trip leaving the far terminal" in n for n in imp.notes), imp.notes

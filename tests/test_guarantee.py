@@ -110,11 +110,14 @@ def test_a_small_out_and_back_route_holds(tmp_path: Path) -> None:
           phases=[Phase.generate],  # a failing run is minutes of simulation: report it, do not shrink it
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(blocks=st.booleans(), headway_s=st.sampled_from([600, 900, 1800]), layover_s=st.sampled_from([120, 300, 900]),
-       interline=st.booleans())
+       interline=st.booleans(), frequencies=st.booleans())
 def test_out_and_back_timetables_hold(tmp_path: Path, blocks: bool, headway_s: int, layover_s: int,
-                                      interline: bool) -> None:
-    imp = _out_back(tmp_path, f"ob-{blocks}-{headway_s}-{layover_s}-{interline}", blocks=blocks, headway_s=headway_s,
-                    layover_s=layover_s, cycles=max(3, 7200 // headway_s), interline=interline and blocks)
+                                      interline: bool, frequencies: bool) -> None:
+    """Two directions, a far-terminal layover, blocks (or none, or an interlined one) or frequencies.txt."""
+    blocks = blocks and not frequencies
+    imp = _out_back(tmp_path, f"ob-{blocks}-{headway_s}-{layover_s}-{interline}-{frequencies}", blocks=blocks,
+                    headway_s=headway_s, layover_s=layover_s, cycles=max(3, 7200 // headway_s),
+                    interline=interline and blocks, frequencies=frequencies)
     v = check(imp.scenario, seeds=3)
     assert v.holds, v
 
