@@ -310,3 +310,39 @@ def test_frequencies_pair_into_cycles_by_the_timetable(tmp_path: Path) -> None:
     assert all(t.departure_s[3] - t.arrival_s[3] == 540 for t in trips)  # the layover at the far terminal
     assert imp.scenario.timetable.buses == 2
     assert any("the first inbound trip leaving the far terminal" in n for n in imp.notes), imp.notes
+
+
+def test_pattern_picks_the_other_pair_a_short_turn_with_its_return(tmp_path: Path) -> None:
+    feed = out_back_feed(blocks=False, short_turn=True)
+    # the short turn Home-A-Mid gets its return Mid-B-Home: a second pattern pair, one cycle
+    feed["trips.txt"].append(["R", "WK", "short0r", "", 1])
+    start = 8 * 3600 + 600 + 240 + 300
+    feed["stop_times.txt"] += [["short0r", clock(start + 120 * k), clock(start + 120 * k), sid, k + 1]
+                               for k, sid in enumerate(["M", "B", "H"])]
+    path = write_feed(tmp_path / "two.zip", feed)
+    main_pair = import_route(path, "R", date=DATE)
+    assert (main_pair.pattern, main_pair.n_patterns, len(main_pair.scenario.timetable.trips or [])) == (1, 2, 3)
+    short = import_route(path, "R", date=DATE, pattern="2")
+    assert short.pattern == 2 and short.stop_ids == ("H", "A", "M", "B")
+    assert [t.label for t in short.scenario.timetable.trips or []] == ["short0+short0r"]
+    assert short.scenario.alighting.terminal_stops == [2]
+    assert import_route(path, "R", date=DATE, pattern="short0r").pattern == 2
+    assert any("6 trip(s) of the route's other stop patterns left out" in n for n in short.notes), short.notes
+
+
+def test_a_pair_without_a_cycle_that_day_is_one_line_and_exit_2(tmp_path: Path, capsys) -> None:
+    feed = out_back_feed(blocks=False, cycles=1)
+    # the return leaves the far terminal 8 h after the outbound trip arrives: a garage run, not a layover
+    def later(text: object) -> str:
+        h, m, sec = map(int, str(text).split(":"))
+        return clock(h * 3600 + m * 60 + sec + 8 * 3600)
+
+    feed["stop_times.txt"] = [r if r[0] != "in0" else [r[0], later(r[1]), later(r[2]), *r[3:]]
+                              for r in feed["stop_times.txt"]]
+    path = write_feed(tmp_path / "garage.zip", feed)
+    with pytest.raises(SystemExit) as exc:
+        main(["gtfs", "import", str(path), "--route", "R", "--date", DATE, "--out", str(tmp_path / "g.toml")])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "cannot become a cycle that day" in err and "longer than a layover" in err, err
+    assert "Traceback" not in err and not (tmp_path / "g.toml").exists()
