@@ -247,7 +247,7 @@ def serve_command(
         when = _epoch(epoch)
     routes = build_routes(scenario, shape, policy, hz)
     if replay_feed is not None:
-        _play(routes, replay_feed, data, when, stale_s, max_body_bytes)  # type: ignore[arg-type]
+        _play(routes, replay_feed, data, when, stale_s, max_body_bytes)  # type: ignore[arg-type]  # data: checked above
         return
     sock = _bind(host, port)
     bound = sock.getsockname()[1]

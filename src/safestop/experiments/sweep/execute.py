@@ -30,12 +30,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 from safestop.errors import ConfigError
-from safestop.experiments.sweep.plan import PlannedRun, SweepPlan
+from safestop.experiments.sweep.plan import PlannedRun, RunTask, SweepPlan
 from safestop.experiments.sweep.store import ResultStore
 
 if TYPE_CHECKING:
-    from safestop.experiments.runner import RunSpec
-    from safestop.model.scenario import Scenario
+    pass
 
 __all__ = [
     "RunOutcome",
@@ -59,35 +58,6 @@ _LOCAL_CLUSTER_CONFIG = {
     "distributed.admin.system-monitor.interval": "2s",
 }
 _ADDRESS = re.compile(r"^(tcp|tls|inproc|ucx|ws|wss)://\S+$")
-
-
-@dataclass(frozen=True)
-class RunTask:
-    """Everything a worker needs for one run (no file system, no store)."""
-
-    key: str
-    scenario: dict[str, Any]
-    policy: str
-    params: dict[str, Any]
-    seed: int
-    duration_s: int
-    record_timing: bool
-    backend: str = "builtin"
-    traffic: str | None = None
-
-    def spec(self, scenario: Scenario) -> RunSpec:
-        """The run spec of this task (``scenario`` is :attr:`scenario` validated)."""
-        from safestop.experiments.runner import RunSpec
-
-        return RunSpec.of(scenario, self.policy, self.params, seed=self.seed, duration_s=self.duration_s,
-                          backend=self.backend, traffic=self.traffic, record_timing=self.record_timing)
-
-    @classmethod
-    def of(cls, run: PlannedRun, duration_s: int | None = None) -> RunTask:
-        """Make the task of a planned run (optionally shortened, for calibration)."""
-        return cls(run.key, run.scenario, run.policy, run.params, run.seed,
-                   run.duration_s if duration_s is None else duration_s, run.record_timing, run.backend,
-                   run.traffic)
 
 
 @dataclass
@@ -152,10 +122,11 @@ class SynchronousBackend:
     label = "Dask synchronous scheduler (this process)"
 
     def run(self, tasks: Sequence[RunTask], handle: Callable[[RunOutcome], None]) -> None:
-        import dask
+        from dask.base import compute
+        from dask.delayed import delayed
 
         for task in tasks:
-            (outcome,) = dask.compute(dask.delayed(execute_run, pure=False)(task), scheduler=SYNCHRONOUS)
+            (outcome,) = compute(delayed(execute_run, pure=False)(task), scheduler=SYNCHRONOUS)
             handle(outcome)
 
 
@@ -203,17 +174,19 @@ class DistributedBackend:
 def check_backend_options(scheduler: str | None, workers: int | None) -> None:
     """Refuse a bad ``--scheduler`` / ``--workers`` pair (before anything is written or started)."""
     if workers is not None and (isinstance(workers, bool) or workers < 1):
-        raise ConfigError(f"--workers must be a positive number of worker processes, got {workers!r}")
+        raise ConfigError(f"must be a positive number of worker processes, got {workers!r}", field="workers")
     if scheduler == SYNCHRONOUS:
         if workers not in (None, 1):
-            raise ConfigError("--workers cannot be combined with --scheduler synchronous (it runs in this process)")
+            raise ConfigError("cannot be combined with {scheduler} synchronous (it runs in this process)",
+                              field="workers", mentions=("scheduler",))
         return
     if scheduler is not None:
         if workers is not None:
-            raise ConfigError("--workers cannot be combined with --scheduler: the cluster brings its own workers")
+            raise ConfigError("cannot be combined with {scheduler}: the cluster brings its own workers",
+                              field="workers", mentions=("scheduler",))
         if not _ADDRESS.match(scheduler):
-            raise ConfigError(f"--scheduler must be an address like tcp://HOST:PORT or 'synchronous', "
-                              f"got {scheduler!r}")
+            raise ConfigError(f"must be an address like tcp://HOST:PORT or 'synchronous', got {scheduler!r}",
+                              field="scheduler")
 
 
 @contextmanager
@@ -232,7 +205,7 @@ def open_backend(scheduler: str | None = None, workers: int | None = None) -> It
         try:
             client = Client(scheduler, timeout="15s", set_as_default=False)
         except (OSError, TimeoutError) as exc:
-            raise ConfigError(f"--scheduler: cannot connect to {scheduler}: {exc}") from None
+            raise ConfigError(f": cannot connect to {scheduler}: {exc}", field="scheduler") from None
         with client:
             _check_workers(client, scheduler)
             yield DistributedBackend(client, f"Dask cluster at {scheduler}")
@@ -279,16 +252,16 @@ def _check_workers(client: Any, address: str) -> None:
     try:
         client.wait_for_workers(1, timeout=60)
     except TimeoutError:
-        raise ConfigError(f"--scheduler: {address} has no workers (waited 60 s)") from None
+        raise ConfigError(f": {address} has no workers (waited 60 s)", field="scheduler") from None
     ours = version("safestop")
     try:
         theirs = client.run(_prepare_worker)
     except Exception as exc:  # noqa: BLE001 - whatever the worker raised, the cluster is unusable
-        raise ConfigError(f"--scheduler: the workers of {address} cannot import safestop: {exc}") from None
+        raise ConfigError(f": the workers of {address} cannot import safestop: {exc}", field="scheduler") from None
     wrong = {w: v for w, v in theirs.items() if v != ours}
     if wrong:
         worker, theirs_v = next(iter(wrong.items()))
-        raise ConfigError(f"--scheduler: worker {worker} runs safestop {theirs_v}, this is {ours}")
+        raise ConfigError(f": worker {worker} runs safestop {theirs_v}, this is {ours}", field="scheduler")
 
 
 # --- the sweep ----------------------------------------------------------------------------------
