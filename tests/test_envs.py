@@ -128,13 +128,41 @@ def test_same_seed_and_actions_give_identical_observations_rewards_and_tables():
     assert not res_c.tables["passengers"].equals(res_a.tables["passengers"])
 
 
-def test_reset_seeds_follow_on_and_bad_seeds_are_refused():
+def test_a_seed_roots_a_stream_of_independent_episode_seeds_and_bad_seeds_are_refused():
+    from safestop.envs.bus_env import episode_seed
+
     env = BusSpeedEnv("bellaire", duration_s=10)
-    assert env.reset(seed=5)[1]["seed"] == 5
-    assert env.reset()[1]["seed"] == 6 and env.reset()[1]["seed"] == 7
+    assert env.reset(seed=5)[1]["seed"] == 5  # the passengers of simulate --seed 5
+    following = [env.reset()[1]["seed"] for _ in range(3)]
+    assert following == [episode_seed(5, k) for k in (1, 2, 3)]
+    assert 6 not in following and len(set(following)) == 3  # not s + 1: that is the next env's first episode
+    assert env.reset(seed=5)[1]["seed"] == 5 and env.reset()[1]["seed"] == following[0]  # a seed restarts its stream
     for bad in (-1, 1.5, "3", True):
         with pytest.raises(ConfigError, match="seed must be a non-negative integer"):
             env.reset(seed=bad)  # type: ignore[arg-type]
+
+
+def test_no_two_episodes_of_a_4_env_vector_share_a_passenger_stream():
+    from gymnasium.vector import SyncVectorEnv
+
+    vec = SyncVectorEnv([lambda: BusSpeedEnv("bellaire", duration_s=30) for _ in range(4)])
+    episodes: set[tuple[int, int, float]] = set()
+
+    def note() -> None:
+        for i, env in enumerate(vec.envs):
+            ep = env.unwrapped._episode
+            # the episode's passenger stream, by its first draw: the uniform of stop 1's first arrival batch
+            episodes.add((i, ep.seed, ep.plant._exo._arrival[1][0]))
+
+    vec.reset(seed=0)  # Gymnasium seeds env i with 0 + i
+    note()
+    for _ in range(5 * 31):  # five episodes of 30 s each (the step after the last resets the env)
+        vec.step(np.ones(4, np.int64))
+        note()
+    vec.close()
+    assert {i for i, _, _ in episodes} == {0, 1, 2, 3} and len(episodes) >= 4 * 5
+    assert len({seed for _, seed, _ in episodes}) == len(episodes)
+    assert len({draw for _, _, draw in episodes}) == len(episodes)
 
 
 def test_the_episode_is_truncated_at_the_duration_and_terminated_when_the_bus_has_no_trip_left():
@@ -149,7 +177,7 @@ def test_the_episode_is_truncated_at_the_duration_and_terminated_when_the_bus_ha
     data = builtin_scenario("bellaire").model_dump()
     data["timetable"]["service_span_s"] = 500
     short = Scenario.from_dict(data)
-    env = BusSpeedEnv(short, duration_s=2000)
+    env = BusSpeedEnv(short, duration_s=2000, plant_info=True)
     result = run_episode(env, PolicyAgent("baseline"), seed=1)
     assert result.duration_s == 585 + 1  # arrives back at 585 s, parked from the next second
     assert result.tables["departures"]["departure_s"].isna().sum() == 1
@@ -160,11 +188,12 @@ def test_the_episode_is_truncated_at_the_duration_and_terminated_when_the_bus_ha
     ("bellaire", "lookahead", {"horizon_s": 5}),
     ("bellaire", "baseline", {}),
     ("bellaire-peak", "baseline", {}),
+    ("bellaire-peak", "lookahead", {"horizon_s": 3}),  # the agent solves its own bus's problem only
 ])
 def test_the_env_driven_by_a_policy_adapter_gives_the_tables_of_simulate(name, policy, params):
     sc = builtin_scenario(name)
     background = make_policy(policy, **params)  # the other buses of bellaire-peak run the same policy
-    env = BusSpeedEnv(sc, bus=sc.timetable.buses - 1, duration_s=900, background=background)
+    env = BusSpeedEnv(sc, bus=sc.timetable.buses - 1, duration_s=900, background=background, plant_info=True)
     agent = PolicyAgent(policy, **params)
     result = run_episode(env, agent, seed=3)
     reference = simulate(make_policy(policy, **params), BuiltinPlant(sc), seed=3, duration_s=900, record_timing=False)
@@ -176,7 +205,7 @@ def test_the_env_driven_by_a_policy_adapter_gives_the_tables_of_simulate(name, p
 @pytest.mark.parametrize(("policy", "params"), [("lookahead", {"horizon_s": 5}), ("forward-headway", {})])
 def test_the_parallel_env_driven_by_a_policy_adapter_gives_the_tables_of_simulate(policy, params):
     sc = make_policy(policy, **params).adapt_scenario(builtin_scenario("bellaire-4bus"))
-    env = BusSpeedParallelEnv(sc, duration_s=900)
+    env = BusSpeedParallelEnv(sc, duration_s=900, plant_info=True)
     agent = PolicyAgent(policy, **params)
     obs, infos = env.reset(seed=2)
     while env.agents:
@@ -289,7 +318,7 @@ def test_the_env_runs_on_sumo_and_gives_the_tables_of_simulate_on_sumo():
     from safestop.plants.backends import make_plant
 
     sc = builtin_scenario("bellaire")
-    env = BusSpeedEnv(sc, backend="sumo", traffic="light", duration_s=200)
+    env = BusSpeedEnv(sc, backend="sumo", traffic="light", duration_s=200, plant_info=True)
     result = run_episode(env, PolicyAgent("baseline"), seed=4)
     env.close()
     assert result.backend == "sumo"
@@ -316,7 +345,7 @@ def test_the_env_takes_a_gtfs_import(gtfs_scenario):
 def test_bad_settings_are_one_line_config_errors():
     with pytest.raises(ConfigError, match="`bus` must be a bus index from 0 to 3, got 4"):
         BusSpeedEnv("bellaire-4bus", bus=4)
-    with pytest.raises(ConfigError, match="reward must be 'total' or 'bus'"):
+    with pytest.raises(ConfigError, match="`reward` must be 'total' or 'bus'"):
         BusSpeedEnv("bellaire", reward="mine")  # type: ignore[arg-type]
     with pytest.raises(ConfigError, match="infeasible_action must be 'project' or 'raise'"):
         BusSpeedEnv("bellaire", infeasible_action="ignore")  # type: ignore[arg-type]
@@ -396,6 +425,8 @@ def test_rl_evaluate_runs_a_python_callable(tmp_path):
     ("missing-model.zip", "--agent: no such model file"),
     ("justtext", "--agent must be module:function, a model .zip or policy:NAME"),
     ("policy:warp-drive", "--agent: unknown policy 'warp-drive'"),
+    ("os:system", "--agent os:system: must be called as f(observation, info) -> action"),
+    ("os:getcwd", "--agent os:getcwd: must be called as f(observation, info) -> action"),
 ])
 def test_rl_evaluate_bad_agent_is_one_line_and_exit_2(tmp_path, capsys, agent, message):
     from safestop.cli.main import main
@@ -407,6 +438,21 @@ def test_rl_evaluate_bad_agent_is_one_line_and_exit_2(tmp_path, capsys, agent, m
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and message in err
     assert not out.exists()
+
+
+def test_rl_evaluate_bad_background_and_baselines_name_their_flags(tmp_path, capsys):
+    from safestop.cli.main import main
+
+    for argv, start in ((["--background", "nosuch"], "safestop: --background: unknown policy 'nosuch'"),
+                        (["--baselines", "nosuch"], "safestop: --baselines: unknown policy 'nosuch'"),
+                        (["--bus", "5"], "safestop: --bus must be a bus index from 0 to 0, got 5")):
+        with pytest.raises(SystemExit) as exc:
+            main(["rl", "evaluate", "--agent", "policy:baseline", "--runs", "2", "--duration", "10",
+                  "--out", str(tmp_path / "e"), *argv])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and err.startswith(start), err
+        assert not (tmp_path / "e").exists()
 
 
 def test_rl_evaluate_flags_follow_the_other_commands(tmp_path, capsys):
@@ -427,3 +473,123 @@ def test_rl_evaluate_flags_follow_the_other_commands(tmp_path, capsys):
     assert exc.value.code == 2
     assert (mine / "notes.txt").read_text() == "keep me" and sorted(p.name for p in mine.iterdir()) == ["notes.txt"]
     assert "--out" in capsys.readouterr().err
+
+
+def test_the_flat_env_gives_gymnasiums_flattening_exactly():
+    from gymnasium import spaces
+
+    for name in ("bellaire", "bellaire-4bus"):
+        flat = make_flat(scenario=name, duration_s=400, bus=1 if name != "bellaire" else 0)
+        inner = flat.unwrapped
+        assert flat.observation_space == spaces.flatten_space(inner.observation_space)
+        obs, info = flat.reset(seed=2)
+        agent = masked_random(0)
+        done = False
+        while not done:
+            expected = spaces.flatten(inner.observation_space, observe_dict(inner))
+            assert obs.dtype == expected.dtype
+            np.testing.assert_array_equal(obs, expected)
+            obs, _, terminated, truncated, info = flat.step(agent(obs, info))
+            done = terminated or truncated
+
+
+def observe_dict(env):
+    from safestop.envs.observation import observe
+
+    return observe(env.model, env._episode.state, env.bus)
+
+
+def test_render_gives_the_time_space_diagram_so_far_and_a_bad_render_mode_is_a_field_error():
+    env = gymnasium.make("safestop/BusSpeed-v0", scenario="bellaire-4bus", duration_s=300, render_mode="rgb_array")
+    env.reset(seed=0)
+    first = env.render()
+    for _ in range(200):
+        env.step(2)
+    later = env.render()
+    assert first.dtype == np.uint8 and first.ndim == 3 and first.shape[2] == 3 and later.shape == first.shape
+    assert not np.array_equal(first, later)  # the buses' lines are drawn as they go
+    assert BusSpeedEnv("bellaire", duration_s=10).render() is None
+    with pytest.raises(ConfigError, match="`render_mode` must be None or 'rgb_array'"):
+        BusSpeedEnv("bellaire", render_mode="ansi")
+
+
+def test_action_masks_after_the_episode_ended_asks_for_a_reset():
+    env = BusSpeedEnv("bellaire", duration_s=5)
+    env.reset(seed=0)
+    for _ in range(5):
+        assert env.action_masks().dtype == bool
+        env.step(1)
+    with pytest.raises(gymnasium.error.ResetNeeded, match="the episode is over"):
+        env.action_masks()
+
+
+def test_the_parallel_env_state_is_every_bus_observation_flattened():
+    from gymnasium import spaces
+
+    env = BusSpeedParallelEnv("bellaire-4bus", duration_s=50)
+    obs, _ = env.reset(seed=1)
+    state = env.state()
+    assert env.state_space.contains(state) and state.shape == env.state_space.shape
+    n = spaces.flatdim(env.observation_space("bus_0"))
+    np.testing.assert_array_equal(state[:n], spaces.flatten(env.observation_space("bus_0"), obs["bus_0"]))
+
+
+def test_the_scaling_and_mask_wrappers():
+    from safestop.envs.wrappers import MaskObservation, ScaleObservation
+
+    scaled = ScaleObservation(make_flat(scenario="bellaire-peak", duration_s=600))
+    masked = MaskObservation(ScaleObservation(BusSpeedEnv("bellaire-peak", duration_s=600)))
+    check_env(masked, skip_render_check=True)
+    obs, info = scaled.reset(seed=0)
+    mobs, minfo = masked.reset(seed=0)
+    np.testing.assert_array_equal(mobs[:-3], obs)
+    np.testing.assert_array_equal(mobs[-3:], info["action_mask"])
+    for _ in range(500):
+        obs, *_ = scaled.step(2)
+        mobs, *_, minfo = masked.step(2)
+        assert np.abs(obs).max() <= 3.0  # of order one: positions over the loop, times over the trip
+        np.testing.assert_array_equal(mobs[-3:], minfo["action_mask"])
+    assert masked.action_masks().tolist() == [bool(m) for m in minfo["action_mask"]]
+
+
+class _SlowToLoad:
+    """An agent whose prepare() takes a while (a model load): it must not count as a decision."""
+
+    def __init__(self):
+        self.ready = False
+
+    def prepare(self):
+        import time
+
+        time.sleep(0.3)
+        self.ready = True
+
+    def __call__(self, obs, info):
+        assert self.ready
+        return 1 if info["action_mask"][1] else int(np.flatnonzero(info["action_mask"])[0])
+
+
+slow_to_load = _SlowToLoad()
+
+
+def test_an_agents_prepare_runs_before_the_episodes_and_is_not_a_decision(tmp_path):
+    from safestop.envs.evaluate import evaluate
+
+    result = evaluate("bellaire", "test_envs:slow_to_load", baselines="baseline", runs=2, duration_s=60,
+                      out=tmp_path / "eval")
+    decisions = result.runs("slow_to_load")[0].summary["decisions"]
+    assert decisions["count"] == 60 and decisions["max_ms"] < 100, decisions
+
+
+def test_step_info_mask_keeps_only_the_mask_and_the_same_run():
+    full, lean = BusSpeedEnv("bellaire", duration_s=200), BusSpeedEnv("bellaire", duration_s=200, step_info="mask")
+    full.reset(seed=4)
+    lean.reset(seed=4)
+    for k in range(200):
+        _, reward_f, _, _, info_f = full.step(k % 3)
+        _, reward_l, _, _, info_l = lean.step(k % 3)
+        assert list(info_l) == ["action_mask"] and np.array_equal(info_f["action_mask"], info_l["action_mask"])
+        assert reward_f == reward_l
+    assert_same_tables(full.result(), lean.result())
+    with pytest.raises(ConfigError, match="`step_info` must be 'full' or 'mask'"):
+        BusSpeedEnv("bellaire", step_info="none")

@@ -105,3 +105,52 @@ def _check_policies(agent: str, background: str, baselines: str) -> None:
             parse_policies(baselines)
         except FieldError as exc:
             raise exc.at("baselines") from None
+
+
+@rl_app.command("benchmark")
+def benchmark_command(
+    out: Annotated[Path, typer.Option(help="output folder: new or empty, or an earlier output of this command "
+                                      "with --overwrite")] = Path("out/rl-benchmark"),
+    tasks: Annotated[str | None, typer.Option(help="tasks, comma-separated (default: every task)")] = None,
+    runs: Annotated[int | None, typer.Option(help="held-out seeds per agent, 2 to the task's 10 "
+                                             "(default: all)")] = None,
+    agents: Annotated[str | None, typer.Option(help="reference agents, comma-separated (default: all)")] = None,
+    overwrite: Annotated[bool, typer.Option("--overwrite",
+                                            help="replace an earlier output of this command in --out")] = False,
+) -> None:
+    """Score the reference agents (random, constants, baseline, DPs, holding rules) on the tasks' held-out seeds."""
+    from rich.console import Console
+
+    from safestop.errors import ConfigError
+
+    try:
+        from safestop.envs.benchmark import benchmark, write_scores
+        from safestop.envs.tasks import get_task
+    except ImportError as exc:
+        raise ConfigError(f"safestop rl needs the rl extra (pip install safestop[rl]): {exc}") from None
+    from safestop.io import atomic_dir
+
+    names = [t.strip() for t in tasks.split(",") if t.strip()] if tasks else None
+    chosen = [a.strip() for a in agents.split(",") if a.strip()] if agents else None
+    words = ["safestop", "rl", "benchmark", "--out", str(out)]
+    for flag, value in (("--tasks", tasks), ("--runs", runs), ("--agents", agents)):
+        if value is not None:
+            words += [flag, str(value)]
+    console = Console(stderr=True)
+    # every flag is checked before anything runs; main() words a field's error with its flag
+    for name in names or []:
+        get_task(name)  # an unknown task is refused before anything runs
+    if runs is not None and runs < 2:
+        raise ConfigError(f"must be at least 2 (a 95% confidence interval needs two), got {runs}", field="runs")
+
+    def progress(task: str, agent: str, done: int, total: int) -> None:
+        console.print(f"{task}: {agent} ({done} of {total} runs)", highlight=False)
+
+    with atomic_dir(out, "rl benchmark", overwrite=overwrite) as tmp:
+        results = benchmark(names, runs=runs, agents=chosen, progress=progress)
+        write_scores(results, tmp, command=" ".join(shlex.quote(w) for w in words))
+    shown = Console()
+    for name, (scores, is_headline) in results.items():
+        best = min(scores, key=lambda s: s.ci[0])
+        shown.print(f"{name:22s} headline {str(is_headline).lower():5s} best {best.agent} (J {best.ci[0]:,.0f})")
+    shown.print(f"wrote {out}: scores.csv, runs.csv, report.md, report.html")

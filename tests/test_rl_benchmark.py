@@ -1,0 +1,124 @@
+"""RL tasks and their scores: every task builds, the reference agents run, the headline flag of every
+headline task, and ``safestop rl benchmark``'s files and bad flags."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from safestop.envs.benchmark import benchmark, reference_agents, run_task_agent
+from safestop.envs.tasks import TASKS, get_task
+from safestop.errors import FieldError
+
+
+@pytest.fixture(autouse=True)
+def _quiet_space_bounds():
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*infinity.*")
+        warnings.filterwarnings("ignore", message=".*different from the unwrapped version.*")
+        warnings.filterwarnings("ignore", message=".*symmetric and normalized space.*")  # a hold is in seconds
+        yield
+
+
+# --- tasks and scores ------------------------------------------------------------------------------------
+def test_every_task_builds_with_disjoint_training_and_held_out_seeds():
+    assert {"bellaire", "bellaire-peak", "bellaire-4bus", "cairns-112", "corridor-35-holding"} <= set(TASKS)
+    for task in TASKS.values():
+        sc = task.scenario()
+        assert sc.timetable.service_span_s >= 1 and task.duration_s >= 1
+        assert not set(task.train_seeds) & set(task.eval_seeds) and len(task.eval_seeds) >= 3
+    assert TASKS["bellaire"].sanity and not TASKS["bellaire-peak"].sanity
+    with pytest.raises(FieldError, match="`tasks`: unknown task 'nosuch'"):
+        get_task("nosuch")
+
+
+def test_reference_agents_run_every_task_env_briefly():
+    for name, task in TASKS.items():
+        refs = reference_agents(task)
+        kinds = {kind for kind, _ in refs.values()}
+        assert {"random", "constant", "rule"} <= kinds and (task.kind == "holding" or "dp" in kinds)
+        from safestop.envs.benchmark import make_task_env
+
+        env = make_task_env(task, duration_s=400 if task.kind != "holding" else 1200)
+        for label in ("random", next(iter(k for k, (kind, _) in refs.items() if kind == "constant"))):
+            j = run_task_agent(env, refs[label][1](7), 7)
+            assert np.isfinite(j) and j > 0, (name, label)
+
+
+def test_rl_benchmark_writes_scores_and_a_report_and_refuses_bad_flags(tmp_path, capsys):
+    from safestop.cli.main import main
+
+    out = tmp_path / "bench"
+    main(["rl", "benchmark", "--tasks", "bellaire", "--runs", "2", "--agents", "constant-1,constant-2,baseline",
+          "--out", str(out)])
+    capsys.readouterr()  # the progress lines
+    scores = pd.read_csv(out / "scores.csv")
+    assert list(scores.columns) == ["task", "agent", "runs", "j_mean", "j_ci_low", "j_ci_high", "headline"]
+    assert list(scores["agent"]) == ["constant-1", "constant-2", "baseline"] and (scores["runs"] == 2).all()
+    assert not scores["headline"].any()  # bellaire is a sanity task
+    assert (scores["j_ci_low"] <= scores["j_mean"]).all() and (scores["j_mean"] <= scores["j_ci_high"]).all()
+    runs = pd.read_csv(out / "runs.csv")
+    assert sorted(set(runs["seed"])) == list(TASKS["bellaire"].eval_seeds)[:2]
+    assert "## bellaire (sanity task)" in (out / "report.md").read_text()
+    assert "<table>" in (out / "report.html").read_text()
+    for argv, flag in ((["--tasks", "nosuch"], "--tasks"), (["--runs", "1"], "--runs"),
+                       (["--runs", "11", "--tasks", "bellaire"], "--runs"),
+                       (["--tasks", "bellaire", "--agents", "nosuch"], "--agents"),
+                       (["--tasks", "bellaire,corridor-35-holding", "--agents", "dp-5s,nosuch"], "--agents")):
+        with pytest.raises(SystemExit) as exc:
+            main(["rl", "benchmark", *argv, "--out", str(tmp_path / "bad")])
+        assert exc.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and flag in err[0], err
+        assert not (tmp_path / "bad").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", [n for n, t in TASKS.items() if t.headline])
+def test_the_headline_flag_holds_for_every_headline_task_on_3_seeds(name):
+    """Every constant against the 5-s DP (or every holding rule) on the first 3 held-out seeds.
+
+    The best DP's J is at most the 5-s DP's, so a best constant 5% above the 5-s DP is 5% above the
+    best DP: the flag holds without the whole-trip DP, which takes minutes a run.
+    """
+    task = TASKS[name]
+    assert not task.sanity
+    refs = reference_agents(task)
+    constants = [a for a, (kind, _) in refs.items() if kind == "constant"]
+    bar = [a for a, (kind, _) in refs.items() if kind == "rule"] if task.kind == "holding" else ["dp-5s"]
+    (scores, _), = benchmark([name], runs=3, agents=constants + bar).values()
+    best_constant = min(s.ci[0] for s in scores if s.agent in constants)
+    best_bar = min(s.ci[0] for s in scores if s.agent in bar)
+    assert best_constant >= 1.05 * best_bar, {s.agent: s.ci[0] for s in scores}
+
+
+def test_the_headline_rule_best_constant_at_least_5_percent_above_the_best_dp():
+    from safestop.envs.benchmark import Score, headline
+
+    def scores(task, drop=(), **means):
+        """Every reference agent of the task at J 1000, but those given, with a spread of one either side."""
+        return [Score(task.name, a, kind, (1, 2), (means.get(a.replace("-", "_"), 1000.0) - 1.0,
+                                                   means.get(a.replace("-", "_"), 1000.0) + 1.0))
+                for a, (kind, _) in reference_agents(task).items() if a not in drop]
+
+    peak, holding, sanity = TASKS["bellaire-peak"], TASKS["corridor-35-holding"], TASKS["bellaire"]
+    assert headline(scores(peak, constant_2=105.0, dp_5s=120.0, dp_trip=100.0), peak)
+    assert not headline(scores(peak, constant_2=104.9, dp_5s=120.0, dp_trip=100.0), peak)  # the best DP counts
+    assert not headline(scores(peak, drop=("dp-trip",), constant_2=110.0, dp_5s=100.0), peak)  # a DP not run
+    assert not headline(scores(sanity, constant_2=200.0, dp_5s=100.0, dp_trip=100.0), sanity)  # never a headline
+    assert headline(scores(holding, two_way=100.0, hold_0s=110.0), holding)  # the best rule stands in for a DP
+    assert not headline(scores(holding, two_way=100.0, hold_30s=104.0), holding)
+
+
+def test_the_environments_and_the_benchmark_never_import_torch_or_stable_baselines3():
+    import subprocess
+    import sys
+
+    code = ("import sys, safestop.envs, safestop.envs.benchmark, safestop.envs.holding, safestop.envs.wrappers, "
+            "safestop.envs.render, safestop.envs.agents, safestop.cli.rl; "
+            "print(','.join(m for m in ('torch', 'stable_baselines3', 'sb3_contrib') if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.strip() == ""
