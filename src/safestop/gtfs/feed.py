@@ -120,6 +120,10 @@ class TripTimes:
     """For a trip expanded from frequencies.txt, the trip_id of its template trip."""
     timepoint: NDArrayF | None = None
     """stop_times.txt's timepoint of each stop time (1 exact, 0 approximate, NaN blank), None without the column."""
+    direction_id: str = ""
+    """trips.txt's direction_id, or empty."""
+    parts: tuple[TripTimes, ...] = ()
+    """For a cycle of an out-and-back route, its outbound and inbound trips (safestop.gtfs.cycles)."""
 
     @property
     def start_s(self) -> float:
@@ -239,6 +243,7 @@ class Feed:
                 stop_sequence=tuple(cols["stop_sequence"][a:b]),
                 template_id=self._template_of(trip_id),
                 timepoint=cols["timepoint"][a:b] if "timepoint" in cols else None,
+                direction_id=_text(getattr(row, "direction_id", None)),
             )
             pat = groups.setdefault(stops, Pattern(route_id, stops, served))
             pat.trips.append(trip)
@@ -305,6 +310,25 @@ class Feed:
             bounds = {str(trip_ids[a]): (int(a), int(b)) for a, b in zip(starts, ends, strict=True)}
             self._st = (cols, bounds)
         return self._st
+
+    def block_sequences(self, blocks: set[str], active: set[str]) -> dict[str, list[tuple[float, float, str, str]]]:
+        """Each block's trips on the service day, every route: (start, end, route_id, trip_id) by start."""
+        if "block_id" not in self.trips:
+            return {}
+        cols, bounds = self._stop_times()
+        trips = self.trips[self.trips["block_id"].astype("string").str.strip().isin(blocks)
+                           & self.trips["service_id"].astype(str).isin(active)]
+        out: dict[str, list[tuple[float, float, str, str]]] = {}
+        for row in trips.itertuples(index=False):
+            trip_id = str(row.trip_id)
+            if trip_id not in bounds:
+                continue
+            a, b = bounds[trip_id]
+            out.setdefault(_text(row.block_id), []).append(
+                (float(cols["departure_s"][a]), float(cols["arrival_s"][b - 1]), str(row.route_id), trip_id))
+        for seq in out.values():
+            seq.sort()
+        return out
 
     def _template_of(self, trip_id: str) -> str:
         if not self.templates or "-freq-" not in trip_id:
