@@ -325,13 +325,15 @@ def test_a_recorded_feed_replays_into_advice(route: Route) -> None:
 
 
 @pytest.mark.parametrize("scenario", ["bellaire", "bellaire-4bus"])
-def test_lockstep_replay_over_http_gives_the_tables_of_simulate(scenario: str) -> None:
+def test_lockstep_replay_over_http_gives_the_tables_of_simulate(scenario: str, tmp_path: Path) -> None:
     from safestop.serve.replay import FeedNoise
     from safestop.serve.replay_run import run_replay
 
-    summary = run_replay(scenario, 3, 330, "lookahead", None, FeedNoise(), None)
+    summary = run_replay(scenario, 3, 330, "lookahead", None, FeedNoise(), tmp_path / "r")
     head = summary["headline"]
     assert head["tables_identical_to_simulate"], head["differing_tables"]
+    report = (tmp_path / "r" / "replay.md").read_text(encoding="utf-8")
+    assert "the tables are **identical** to `safestop simulate` of the policy `lookahead` for the seed." in report
     assert head["advice_followed"] > 50 and head["decisions_without_advice"] == 0 and head["reports_rejected"] == {}
     errors = summary["estimate_errors"].set_index("estimate")
     assert (errors.loc[errors.index != "at a stop (share right)", "rms_error"] == 0).all()

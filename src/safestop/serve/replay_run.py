@@ -74,17 +74,18 @@ def run_replay(scenario: str, seed: int, duration: int | None, policy: str, hori
         write_run(replayed, None, out, figures=False)
         errors.to_csv(out / "estimate_errors.csv.tmp", index=False)
         os.replace(out / "estimate_errors.csv.tmp", out / "estimate_errors.csv")
-        (out / "replay.md.tmp").write_text(_report(headline, errors, noise), encoding="utf-8")
+        (out / "replay.md.tmp").write_text(_report(headline, errors, noise, local.name), encoding="utf-8")
         os.replace(out / "replay.md.tmp", out / "replay.md")
     return summary
 
 
-def _report(h: dict[str, Any], errors: pd.DataFrame, noise: FeedNoise) -> str:
+def _report(h: dict[str, Any], errors: pd.DataFrame, noise: FeedNoise, policy: str) -> str:
     ps = h["passenger_seconds"]
     lines = [f"# Replay of {h['scenario']} (seed {h['seed']}) through safestop serve", ""]
     if noise.lockstep:
         lines.append("Lockstep (exact reports every second, with counts): the tables are "
-                     + ("**identical** to `safestop simulate --policy lookahead`." if not h["differing_tables"] else
+                     + (f"**identical** to `safestop simulate` of the policy `{policy}` for the seed."
+                        if not h["differing_tables"] else
                         f"**not** identical to `simulate`: {', '.join(h['differing_tables'])} differ."))
     else:
         lines.append(f"Feed: GPS noise {noise.gps_noise_m:g} m, a report every {noise.interval_s[0]}-"
