@@ -12,6 +12,7 @@ import json
 import math
 from collections import Counter
 from dataclasses import dataclass
+from typing import Any
 
 from google.protobuf import json_format
 from google.protobuf.message import DecodeError
@@ -192,6 +193,13 @@ def _report(vp: rt.VehiclePosition) -> VehicleReport | str:
     )
 
 
+def _put(message: Any, **values: object) -> None:
+    """Set the fields of ``message`` that have a value; a field given None stays unset (and a sub-message absent)."""
+    for name, value in values.items():
+        if value is not None:
+            setattr(message, name, value)
+
+
 def encode_feed(reports: list[VehicleReport], header_timestamp_s: int, *, as_json: bool = False) -> bytes:
     """A ``FeedMessage`` (full dataset) holding ``reports``: protobuf bytes, or its JSON mapping."""
     msg = rt.FeedMessage()
@@ -203,25 +211,12 @@ def encode_feed(reports: list[VehicleReport], header_timestamp_s: int, *, as_jso
         entity.id = r.vehicle_id
         vp = entity.vehicle
         vp.vehicle.id = r.vehicle_id
-        if r.trip_id is not None:
-            vp.trip.trip_id = r.trip_id
-        if r.route_id is not None:
-            vp.trip.route_id = r.route_id
-        if r.timestamp_s is not None:
-            vp.timestamp = int(r.timestamp_s)
+        _put(vp.trip, trip_id=r.trip_id, route_id=r.route_id)
+        _put(vp, timestamp=None if r.timestamp_s is None else int(r.timestamp_s),
+             current_stop_sequence=r.stop_sequence, stop_id=r.stop_id,
+             current_status=None if r.status is None else _STATUS_CODES[r.status])
         if r.latitude is not None and r.longitude is not None:
-            vp.position.latitude = r.latitude
-            vp.position.longitude = r.longitude
-            if r.odometer_m is not None:
-                vp.position.odometer = r.odometer_m
-            if r.speed_mps is not None:
-                vp.position.speed = r.speed_mps
-        if r.stop_sequence is not None:
-            vp.current_stop_sequence = r.stop_sequence
-        if r.stop_id is not None:
-            vp.stop_id = r.stop_id
-        if r.status is not None:
-            vp.current_status = _STATUS_CODES[r.status]
+            _put(vp.position, latitude=r.latitude, longitude=r.longitude, odometer=r.odometer_m, speed=r.speed_mps)
     if as_json:
         return json.dumps(json_format.MessageToDict(msg), separators=(",", ":")).encode()
     return bytes(msg.SerializeToString())
