@@ -357,7 +357,9 @@ def test_reproduce_resumes_only_sound_stored_runs_and_says_which_were_damaged(re
     damaged = store.root / task_key(tasks[1]) / "run" / "trajectory.parquet"
     damaged.write_bytes(damaged.read_bytes()[:100])
     said: list[str] = []
-    reproduce(config, out, echo=said.append)
+    # the words the command line records for the same settings, so that the reports can be compared byte for byte
+    command = json.loads((reproduced / "reproduce.json").read_text(encoding="utf-8"))["command"]
+    reproduce(config, out, echo=said.append, command=command)
     assert said == [f"resuming: 1 of {len(tasks)} runs were finished by an interrupted reproduction (kept in "
                     f"{store.root}); 1 stored run(s) failed their checksums and run again"]
     assert snapshot(out) == snapshot(reproduced) and not store.root.exists()
