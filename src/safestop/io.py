@@ -34,9 +34,11 @@ import tempfile
 from collections.abc import Callable, Collection, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from safestop.errors import ConfigError
+
+_T = TypeVar("_T")
 
 __all__ = [
     "MARKER",
@@ -247,15 +249,25 @@ def check_out(target: Path | str, command: str, *, overwrite: bool = False, key:
     of the same key is accepted without ``overwrite`` (a sweep store is filled in many runs).
     Nothing is created or changed (but dead writers' temporaries inside it, which are removed).
     """
+    return _check_path(target, "a new folder",
+                       lambda path: _check_existing(path, command, overwrite=overwrite, key=key, resume=resume))
+
+
+def _check_path(target: Path | str, what: str, check: Callable[[Path], _T]) -> _T:
+    """``check(path)`` of an output path that names something (``what``: "a new folder", "a file").
+
+    Its OSError (a component too long, a loop of links, a folder that cannot be read) is the
+    output's error.
+    """
     raw = str(target)
-    target = Path(target)
-    if raw.strip() == "" or target.name in ("", ".", ".."):
-        raise ConfigError(f"must name a new folder, not {raw!r}", field="out")
-    _check_name(target)
+    path = Path(target)
+    if raw.strip() == "" or path.name in ("", ".", ".."):
+        raise ConfigError(f"must name {what}, not {raw!r}", field="out")
+    _check_name(path)
     try:
-        return _check_existing(target, command, overwrite=overwrite, key=key, resume=resume)
-    except OSError as exc:  # a component too long, a loop of links, a folder that cannot be read
-        raise ConfigError(f": cannot use {target}: {exc.strerror}", field="out") from None
+        return check(path)
+    except OSError as exc:
+        raise ConfigError(f": cannot use {path}: {exc.strerror}", field="out") from None
 
 
 def _check_existing(target: Path, command: str, *, overwrite: bool, key: str | None, resume: bool) -> bool:
@@ -318,15 +330,7 @@ def check_out_file(path: Path | str, command: str, first_line: str, *, overwrite
 
     A file is the command's own when its first line starts with ``first_line``.
     """
-    raw = str(path)
-    path = Path(path)
-    if raw.strip() == "" or path.name in ("", ".", ".."):
-        raise ConfigError(f"must name a file, not {raw!r}", field="out")
-    _check_name(path)
-    try:
-        _check_existing_file(path, command, first_line, overwrite=overwrite)
-    except OSError as exc:  # a component too long, a loop of links
-        raise ConfigError(f": cannot use {path}: {exc.strerror}", field="out") from None
+    _check_path(path, "a file", lambda file: _check_existing_file(file, command, first_line, overwrite=overwrite))
 
 
 def _check_existing_file(path: Path, command: str, first_line: str, *, overwrite: bool) -> None:
