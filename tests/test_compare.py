@@ -14,6 +14,7 @@ from matplotlib.figure import Figure
 from safestop.cli.main import FLAGS, main
 from safestop.errors import ConfigError, InfeasibleActionError
 from safestop.experiments.compare.run import METRICS, CompareResult, PolicySpec, compare, parse_policies
+from safestop.experiments.runner import ProgressHook
 from safestop.model.builtin import builtin_scenario
 from safestop.model.plant import PlantState
 from safestop.policies import POLICIES
@@ -190,6 +191,44 @@ def test_a_failed_run_leaves_no_output(tmp_path: Path, monkeypatch: pytest.Monke
     kept = tmp_path / ".out.resume"
     assert said == [f"resuming: 1 of 2 runs were finished by an interrupted comparison (kept in {kept})"]
     assert [p.name for p in tmp_path.iterdir()] == ["out"] and len(result.records) == 2
+
+
+def test_run_missing_runs_only_what_the_store_lacks_in_the_order_asked(tmp_path: Path) -> None:
+    from safestop.experiments.resume import ResumeStore, partial_folder, run_missing, save_run
+
+    store = ResumeStore(tmp_path / "out", "comparison")
+    store.open()
+    folder = partial_folder(store.root, "b")
+    folder.mkdir()
+    (folder / "table.csv").write_text("1\n", encoding="utf-8")
+    save_run(store.root, "b", "kept b", folder)  # one run finished by an earlier, interrupted comparison
+    keys = ["a", "b", "c", "d"]
+    asked: list[list[int]] = []
+    counted: list[tuple[int, int]] = []
+    said: list[str] = []
+
+    def run_these(todo: list[int], hook: ProgressHook | None) -> list[str]:
+        asked.append(todo)
+        for n in range(1, len(todo) + 1):
+            if hook is not None:  # None: no progress was asked for
+                hook(n, len(todo))
+        return [f"ran {keys[i]}" for i in todo]
+
+    got = run_missing(keys, store, run_these, progress=lambda done, total: counted.append((done, total)),
+                      echo=said.append, first=lambda i: -i)
+    assert got == ["ran a", "kept b", "ran c", "ran d"]
+    assert asked == [[3, 2, 0]] and counted == [(2, 4), (3, 4), (4, 4)]
+    assert said == [f"resuming: 1 of 4 runs were finished by an interrupted comparison (kept in {store.root})"]
+    # with no store every run is run, in the keys' order, and nothing is said
+    asked.clear()
+    said.clear()
+    assert run_missing(keys, None, run_these, echo=said.append) == [f"ran {k}" for k in keys]
+    assert asked == [[0, 1, 2, 3]] and said == []
+    # with every run kept nothing runs, and the progress is whole at once
+    counted.clear()
+    assert run_missing(["b"], store, run_these, progress=lambda d, t: counted.append((d, t))) == ["kept b"]
+    assert asked == [[0, 1, 2, 3]] and counted == [(1, 1)]
+    store.close()
 
 
 # --- the command line ----------------------------------------------------------------------------

@@ -27,14 +27,18 @@ import json
 import os
 import pickle
 import shutil
+from collections.abc import Callable, Iterable, Sequence
 from importlib.metadata import version
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, TypeVar
 
 from safestop.errors import ConfigError
-from safestop.experiments.runner import file_checksums, verify_checksums
+from safestop.experiments.runner import ProgressHook, file_checksums, verify_checksums
 
-__all__ = ["RESUME_SUFFIX", "ResumeStore", "partial_folder", "resume_folder", "resumed_line", "run_key", "save_run"]
+__all__ = ["RESUME_SUFFIX", "ResumeStore", "partial_folder", "resume_folder", "resumed_line", "run_key", "run_missing",
+           "save_run"]
+
+R = TypeVar("R")
 
 RESUME_SUFFIX = ".resume"
 _SUMS = "checksums.json"
@@ -143,6 +147,34 @@ def resumed_line(kept: int, total: int, kind: str, store: ResumeStore) -> str:
     if store.damaged:
         line += f"; {len(store.damaged)} stored run(s) failed their checksums and run again"
     return line
+
+
+def run_missing(keys: Sequence[str], store: ResumeStore | None,
+                run: Callable[[list[int], ProgressHook | None], Iterable[R]], *, progress: ProgressHook | None = None,
+                echo: Callable[[str], None] | None = None, first: Callable[[int], float] | None = None) -> list[R]:
+    """The records of the runs ``keys``, those ``store`` holds sound loaded, the others run; in the keys' order.
+
+    ``run(todo, hook)`` runs the runs at the indices ``todo`` and returns their records in that order
+    (``hook(done, n)`` counts the finished ones); ``first`` orders ``todo`` (smallest first).
+    ``echo`` is told how many sound runs the store held (a damaged one is run again, and counted so),
+    ``progress(done, total)`` counts the kept runs as done.
+    """
+    found: dict[int, R] = {}
+    if store is not None:
+        for i, key in enumerate(keys):
+            kept: R | None = store.load(key)
+            if kept is not None:
+                found[i] = kept
+        if (found or store.damaged) and echo is not None:
+            echo(resumed_line(len(found), len(keys), store.kind, store))
+    todo = sorted((i for i in range(len(keys)) if i not in found), key=first)
+    if todo:
+        kept_n = len(found)
+        hook = None if progress is None else (lambda done, _n: progress(kept_n + done, len(keys)))
+        found.update(zip(todo, run(todo, hook), strict=True))
+    elif progress is not None:
+        progress(len(keys), len(keys))
+    return [found[i] for i in range(len(keys))]
 
 
 def save_run(store_root: Path, key: str, digest: Any, folder: Path) -> None:

@@ -26,7 +26,7 @@ import pandas as pd
 from matplotlib.figure import Figure
 
 from safestop.errors import ConfigError, FieldError
-from safestop.experiments.resume import ResumeStore, partial_folder, resumed_line, run_key, save_run
+from safestop.experiments.resume import ResumeStore, partial_folder, run_key, run_missing, save_run
 from safestop.experiments.runner import RunOutput, RunSpec, adapt_scenario, run, run_pool, validate_all
 from safestop.io import atomic_dir, check_out, dumps_json
 from safestop.model.limits import MAX_DURATION_S
@@ -447,27 +447,15 @@ def _execute(scenario: Scenario, specs: list[PolicySpec], seeds: list[int], dura
         (_run_spec(scenario, spec, seed, duration_s, timing, _draws(figures, seed == seeds[0]), backend, traffic),
          spec.label, root, seed == seeds[0])
         for spec in specs for seed in seeds]
-    records: dict[int, RunRecord] = {}
-    if store is not None:
-        for i, task in enumerate(tasks):
-            kept: RunRecord | None = store.load(_task_key(task))
-            if kept is not None:
-                records[i] = kept
-        if (records or store.damaged) and echo is not None:
-            echo(resumed_line(len(records), len(tasks), "comparison", store))
-    todo = [i for i in range(len(tasks)) if i not in records]
-    done = len(records)
-    hook = None if progress is None else (lambda n, _total: progress(done + n, len(tasks)))
-    if todo:
-        records.update(zip(todo, run_pool(_run_one, [tasks[i] for i in todo], workers=workers, progress=hook),
-                           strict=True))
-    elif progress is not None:
-        progress(len(tasks), len(tasks))
+    records: list[RunRecord] = run_missing(
+        [_task_key(task) for task in tasks], store,
+        lambda todo, hook: run_pool(_run_one, [tasks[i] for i in todo], workers=workers, progress=hook),
+        progress=progress, echo=echo)
     if store is not None and folder is not None:
         runs = [(spec, seed) for spec in specs for seed in seeds]  # the tasks' order
         for task, (spec, seed) in zip(tasks, runs, strict=True):
             store.link_into(_task_key(task), folder / "runs" / spec.slug / f"seed-{seed}")
-    return CompareResult(scenario, specs, seeds, [records[i] for i in range(len(tasks))], modes)
+    return CompareResult(scenario, specs, seeds, records, modes)
 
 
 def _draws(figures: bool | str, first: bool) -> bool:

@@ -40,7 +40,7 @@ from safestop.experiments.reproduce.tables import (
 )
 from safestop.experiments.reproduce.tasks import RunTask
 from safestop.experiments.reproduce.timing import WARM_UP_S, CpuTimedPolicy, retime_slowest, warm_up
-from safestop.experiments.resume import ResumeStore, resumed_line, run_key
+from safestop.experiments.resume import ResumeStore, run_key, run_missing
 from safestop.experiments.runner import ProgressHook, check_policy_params, run, run_pool, validate_all
 from safestop.io import atomic_dir, check_out, dumps_json
 from safestop.model.builtin import load_scenario
@@ -259,26 +259,17 @@ def _execute(tasks: list[RunTask], store: ResumeStore, workers: int, warm_horizo
              progress: ProgressHook | None, echo: Callable[[str], None] | None = None) -> list[RunDigest]:
     """Run every task the resume store lacks on ``workers`` processes; the digests in the tasks' order.
 
-    ``echo`` is told how many sound runs the store held (a damaged one is run again, and counted so).
+    The costliest start first; ``echo`` and ``progress`` are told as
+    :func:`~safestop.experiments.resume.run_missing` tells them.
     """
-    digests: dict[int, RunDigest] = {}
-    for i, task in enumerate(tasks):
-        kept: RunDigest | None = store.load(task_key(task))
-        if kept is not None:
-            digests[i] = kept
-    if (digests or store.damaged) and echo is not None:
-        echo(resumed_line(len(digests), len(tasks), "reproduction", store))
-    todo = sorted((i for i in range(len(tasks)) if i not in digests), key=lambda i: -_cost_estimate(tasks[i]))
-    if todo:
-        resumed = len(digests)
-        hook = None if progress is None else (lambda done, _n: progress(resumed + done, len(tasks)))
+
+    def run_these(todo: list[int], hook: ProgressHook | None) -> list[RunDigest]:
         first = tasks[todo[0]]
-        found = run_pool(_run_task, [(tasks[i], str(store.root)) for i in todo], workers=workers, progress=hook,
-                         initializer=warm_up, initargs=(first.scenario, warm_horizon, first.record_timing))
-        digests.update(zip(todo, found, strict=True))
-    elif progress is not None:
-        progress(len(tasks), len(tasks))
-    return [digests[i] for i in range(len(tasks))]
+        return run_pool(_run_task, [(tasks[i], str(store.root)) for i in todo], workers=workers, progress=hook,
+                        initializer=warm_up, initargs=(first.scenario, warm_horizon, first.record_timing))
+
+    return run_missing([task_key(task) for task in tasks], store, run_these, progress=progress, echo=echo,
+                       first=lambda i: -_cost_estimate(tasks[i]))
 
 
 LIBRARY_COMMAND = "safestop.experiments.reproduce.run.reproduce(config) with the settings below"
