@@ -25,8 +25,8 @@ import pandas as pd
 
 from safestop.errors import FieldError
 from safestop.model.plant import DWELL, GARAGE, MOVE, PlantModel, PlantState
-from safestop.model.scenario import Scenario
-from safestop.policies.base import OperatingMode, Policy
+from safestop.policies.base import Policy
+from safestop.policies.wrapped import WrappedPolicy
 from safestop.serve.engine import trip_ids_of
 from safestop.serve.feed import VehicleReport, encode_feed
 from safestop.serve.geometry import RouteShape
@@ -83,38 +83,24 @@ class _Log:
     off_advice: int = 0
 
 
-class RemotePolicy(Policy):
-    """A policy whose decisions come from the advisory service over HTTP (see the module's docstring)."""
+class RemotePolicy(WrappedPolicy):
+    """A policy whose decisions come from the advisory service over HTTP (see the module's docstring).
 
-    name = "lookahead"
+    ``controller`` is the policy the service runs: its contract (horizon, operating mode, scenario,
+    name) is this one's, and it is reset with this one (its horizon and description as the
+    service's controller has them).
+    """
 
     def __init__(self, client: httpx.Client, route: str, shape: RouteShape, noise: FeedNoise, seed: int,
                  controller: Policy, token: str | None = None) -> None:
-        super().__init__()
+        super().__init__(controller)
         self.client, self.route, self.shape, self.noise = client, route, shape, noise
         self.rng = np.random.default_rng([seed, 0x5E57E])  # the feed's own stream: the plant's draws are untouched
-        self.controller = controller  # the policy the service runs: its contract is this one's
-        self.name = controller.name
         self.headers = {"Authorization": f"Bearer {token}"} if token else {}
         self.log = _Log()
 
-    @property
-    def horizon_s(self) -> int | None:
-        """The look-ahead of the controller the service runs."""
-        return self.controller.horizon_s
-
-    @property
-    def operating_mode(self) -> OperatingMode | None:
-        """The operating mode of the controller the service runs (headway for ``lookahead-headway``)."""
-        return self.controller.operating_mode
-
-    def adapt_scenario(self, scenario: Scenario) -> Scenario:
-        """The scenario the service's controller runs on."""
-        return self.controller.adapt_scenario(scenario)
-
     def reset(self, model: PlantModel) -> None:
         super().reset(model)
-        self.controller.reset(model)  # its horizon and description as the service's controller has them
         self.trip_ids = trip_ids_of(model.scenario)
         self.next_report = [0] * model.n_buses
         self.log = _Log()
@@ -206,7 +192,7 @@ class RemotePolicy(Policy):
             self.log.queue_rows.append({"t_s": t, "stop": s["stop"], "queue_error": s["expected_waiting"] - q})
 
     def describe(self) -> dict[str, object]:
-        return {"name": self.name, "horizon_s": self.controller.describe().get("horizon_s"),
+        return {"name": self.name, "horizon_s": self.inner.describe().get("horizon_s"),
                 "via": "safestop serve over HTTP",
                 "lockstep": self.noise.lockstep, "gps_noise_m": self.noise.gps_noise_m,
                 "interval_s": list(self.noise.interval_s), "drop": self.noise.drop}

@@ -17,7 +17,8 @@ import numpy as np
 import pandas as pd
 
 from safestop.model.plant import PlantModel, PlantState
-from safestop.policies.base import OperatingMode, Policy
+from safestop.policies.base import Policy
+from safestop.policies.wrapped import WrappedPolicy
 
 if TYPE_CHECKING:
     from safestop.experiments.reproduce.tables import RunDigest
@@ -29,7 +30,7 @@ __all__ = ["WARM_UP_S", "CpuTimedPolicy", "retime_slowest", "warm_up"]
 WARM_UP_S = 60
 
 
-class CpuTimedPolicy(Policy):
+class CpuTimedPolicy(WrappedPolicy):
     """A policy that also records the CPU time of each decision, and the garbage collection inside it.
 
     The simulator records each decision's wall time, which includes any moment the process waits
@@ -40,32 +41,15 @@ class CpuTimedPolicy(Policy):
     """
 
     def __init__(self, inner: Policy) -> None:
-        super().__init__()
-        self.inner = inner
-        self.name = inner.name
+        super().__init__(inner)
         self.cpu_ms: list[float] = []
         self.gc_ms: list[float] = []
         self._deciding = False
         self._gc_start = 0
         self._gc_ns = 0
 
-    @property
-    def horizon_s(self) -> int | None:
-        """The wrapped policy's horizon."""
-        return self.inner.horizon_s
-
-    @property
-    def operating_mode(self) -> OperatingMode | None:
-        """The wrapped policy's operating mode."""
-        return self.inner.operating_mode
-
-    def adapt_scenario(self, scenario: Scenario) -> Scenario:
-        """The scenario the wrapped policy runs on."""
-        return self.inner.adapt_scenario(scenario)
-
     def reset(self, model: PlantModel) -> None:
         super().reset(model)
-        self.inner.reset(model)
         self.cpu_ms, self.gc_ms = [], []
         if self._on_gc not in gc.callbacks:
             gc.callbacks.append(self._on_gc)
@@ -89,9 +73,6 @@ class CpuTimedPolicy(Policy):
         self.cpu_ms.append((time.thread_time_ns() - start) / 1e6)
         self.gc_ms.append(self._gc_ns / 1e6)
         return levels
-
-    def describe(self) -> dict[str, object]:
-        return self.inner.describe()
 
     def close(self) -> None:
         """Stop watching the garbage collector."""
