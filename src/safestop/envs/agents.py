@@ -12,6 +12,7 @@ environment (:meth:`PolicyAgent.act_all`).
 from __future__ import annotations
 
 import importlib
+import inspect
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
@@ -19,9 +20,10 @@ from typing import Any
 import numpy as np
 
 from safestop.envs.observation import level_to_action
-from safestop.errors import ConfigError
+from safestop.errors import ConfigError, FieldError, SafestopError
 from safestop.model.plant import PlantModel
 from safestop.policies import Policy, make_policy
+from safestop.policies.lookahead import LookaheadPolicy
 from safestop.sim.results import RunResult
 
 __all__ = ["Agent", "PolicyAgent", "SB3Agent", "load_agent", "run_episode"]
@@ -42,6 +44,9 @@ class PolicyAgent:
 
     def _start(self, info: Mapping[str, Any]) -> None:
         """At a new episode (``t_s`` 0, the reset's info) reset the policy on the episode's plant model."""
+        if "plant" not in info:
+            raise FieldError("plant_info", "must be True for a policy agent: a policy decides on the plant's "
+                                           "state, info['plant']")
         if info["t_s"] == 0:
             self._model = info["plant"].model
             self.policy.reset(self._model)
@@ -51,6 +56,10 @@ class PolicyAgent:
         self._start(info)
         bus = int(info["bus"])
         state = info["plant"].state
+        if isinstance(self.policy, LookaheadPolicy) and type(self.policy).decide is LookaheadPolicy.decide:
+            # the DP solves each bus's problem on its own (decide() loops over them): solve this bus's only
+            level, _ = self.policy.decide_bus(state, bus)
+            return level_to_action(state, bus, level)
         levels = self.policy.decide(state)
         return level_to_action(state, bus, levels[bus])
 
@@ -95,37 +104,58 @@ class SB3Agent:
 def load_agent(spec: str, observation_space: Any, *, algo: str = "ppo") -> Agent:
     """An agent from its command-line spec.
 
-    ``module:function`` is a callable ``(obs, info) -> action``; a path ending in ``.zip`` is a saved
-    Stable-Baselines3 model trained with ``algo`` (ppo, dqn or a2c); ``policy:NAME[:key=value...]`` is
-    a safestop policy through :class:`PolicyAgent`.
+    ``module:function`` is a callable ``(obs, info) -> action`` (with a ``prepare()`` method, it is
+    called here, before any episode: a model loaded there is not counted as a decision); a path
+    ending in ``.zip`` is a saved Stable-Baselines3 model trained with ``algo`` (ppo, dqn or a2c);
+    ``policy:NAME[:key=value...]`` is a safestop policy through :class:`PolicyAgent`.
     """
     if spec.startswith("policy:"):
         from safestop.experiments.compare.run import parse_policies
 
-        (ps,) = parse_policies(spec.removeprefix("policy:"))
-        return PolicyAgent(ps.name, **ps.params)
+        try:
+            (ps,) = parse_policies(spec.removeprefix("policy:"))
+            return PolicyAgent(ps.name, **ps.params)
+        except SafestopError as exc:
+            raise FieldError("agent", f"{spec}: {exc.reason.lstrip(': ')}") from None
     if spec.endswith(".zip"):
         if not Path(spec).is_file():
-            raise ConfigError(f"--agent: no such model file {spec!r}")
+            raise FieldError("agent", f": no such model file {spec!r}")
         try:
             import stable_baselines3 as sb3
         except ImportError:
-            raise ConfigError("--agent: a saved model needs Stable-Baselines3: pip install safestop[sb3]") from None
+            raise FieldError("agent", ": a saved model needs Stable-Baselines3: pip install safestop[sb3]") from None
         classes: dict[str, Any] = {"ppo": sb3.PPO, "dqn": sb3.DQN, "a2c": sb3.A2C}
         if algo.lower() not in classes:
-            raise ConfigError(f"--algo must be one of {', '.join(classes)}, got {algo!r}")
+            raise FieldError("algo", f"must be one of {', '.join(classes)}, got {algo!r}")
         model = classes[algo.lower()].load(spec, device="cpu")
         return SB3Agent(model, observation_space, label=f"{algo.lower()}:{Path(spec).stem}")
     module, sep, name = spec.partition(":")
     if not sep or not module or not name:
-        raise ConfigError(f"--agent must be module:function, a model .zip or policy:NAME, got {spec!r}")
+        raise FieldError("agent", f"must be module:function, a model .zip or policy:NAME, got {spec!r}")
     try:
         obj = getattr(importlib.import_module(module), name)
     except (ImportError, AttributeError) as exc:
-        raise ConfigError(f"--agent {spec}: {exc}") from None
+        raise FieldError("agent", f"{spec}: {exc}") from None
     if not callable(obj):
-        raise ConfigError(f"--agent {spec}: {name} is not callable")
+        raise FieldError("agent", f"{spec}: {name} is not callable")
+    check_agent_signature(spec, obj)
+    prepare = getattr(obj, "prepare", None)
+    if callable(prepare):
+        prepare()  # load what the agent needs now, so that its first decision time is a decision's
     return obj  # type: ignore[no-any-return]  # a user's callable: typed only by the promise of `Agent`
+
+
+def check_agent_signature(spec: str, obj: Callable[..., Any]) -> None:
+    """Refuse a callable that cannot be called as ``agent(observation, info)`` (``os:system`` takes one argument)."""
+    try:
+        signature = inspect.signature(obj)
+    except (TypeError, ValueError):  # a builtin without a signature: the first call will tell
+        return
+    try:
+        signature.bind(None, None)
+    except TypeError as exc:
+        raise FieldError("agent", f"{spec}: must be called as f(observation, info) -> action, "
+                                  f"but {signature} does not take those two arguments ({exc})") from None
 
 
 def run_episode(env: Any, agent: Agent, seed: int, policy: dict[str, Any] | None = None) -> RunResult:
