@@ -40,8 +40,11 @@ def test_the_digest_ignores_a_last_bit_and_sees_a_changed_position() -> None:
 
 # --- every loop import of the shipped feeds gives the scenario it gave before out-and-back routes (issue 22) ------
 # tests/data/gtfs-loop-imports.json: a digest of each loop pattern's scenario file (its lines but the comments,
-# which name fields the scenario leaves unset), recorded with main's importer before issue 22. The same scenario
-# gives the same tables: the plant and the policies are the built-in scenarios' (the cases above).
+# which name fields the scenario leaves unset), recorded with main's importer before issue 22 and re-recorded when
+# issue 23 added four fields: link_time_cv = 0.0 and close_doors_when_ready = false (the rules as before) and the
+# control points (control_stops, control_slack_s), which only the holding strategies read; with those four lines
+# left out every digest was the one recorded before. The same scenario gives the same tables: the plant and the
+# policies are the built-in scenarios' (the cases above).
 LOOP_IMPORTS = json.loads((Path(__file__).parent / "data" / "gtfs-loop-imports.json").read_text())
 FEEDS = Path(__file__).parent / "data" / "gtfs"
 
