@@ -620,3 +620,37 @@ def test_a_feed_arriving_behind_its_own_pace_sheds_and_a_steadily_late_one_does_
     clock["now"] += 10.0  # nothing pushed since: the backlog is forgotten at the next tick
     service.start_tick()
     assert not service.behind and service.backlog_s == 0.0
+
+
+def test_the_listening_socket_answers_without_nagles_delay() -> None:
+    """A served connection has TCP_NODELAY: asyncio sets it only on sockets whose proto says TCP.
+
+    With the proto left 0, every answer on a kept-alive connection waited for the client's delayed
+    ACK (about 40 ms on Linux), a floor under every latency of benchmarks/bench_serve.py.
+    """
+    import asyncio
+    import socket
+
+    from safestop.cli.serve import _bind
+
+    listener = _bind("127.0.0.1", 0)
+    assert listener.proto == socket.IPPROTO_TCP
+
+    async def accepted_nodelay() -> int:
+        seen: asyncio.Future[int] = asyncio.get_running_loop().create_future()
+
+        class Probe(asyncio.Protocol):
+            def connection_made(self, transport: asyncio.BaseTransport) -> None:
+                sock = transport.get_extra_info("socket")
+                seen.set_result(sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY))
+
+        server = await asyncio.get_running_loop().create_server(Probe, sock=listener)
+        _, writer = await asyncio.open_connection(*listener.getsockname()[:2])
+        try:
+            return await asyncio.wait_for(seen, 5)
+        finally:
+            writer.close()
+            server.close()
+            await server.wait_closed()
+
+    assert asyncio.run(accepted_nodelay()) != 0

@@ -11,8 +11,6 @@ import sys
 import tomllib
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 SRC = ROOT / "src" / "safestop"
 CORE = ("model", "control", "policies", "plants")
@@ -55,7 +53,6 @@ def test_mypy_is_strict_and_pinned() -> None:
     assert re.search(r"^mypy==\d+\.\d+(\.\d+)? \\$", (ROOT / "requirements" / "test.txt").read_text(), re.M)
 
 
-@pytest.mark.slow
 def test_the_whole_package_passes_mypy_strict(tmp_path: Path) -> None:
     cmd = [sys.executable, "-m", "mypy", "--strict", "--config-file", str(ROOT / "pyproject.toml"),
            "--cache-dir", str(tmp_path), str(SRC)]

@@ -30,7 +30,8 @@ def network_scenarios(folder: Path) -> list[Path]:
     files = sorted(p for p in folder.glob("*.toml") if p.is_file())
     if not files:
         raise ConfigError(f"{folder} is a folder without scenario files (*.toml); give a scenario file, a built-in "
-                          "name, or a folder of route scenarios (the GTFS import of a whole feed writes one)", field="scenario")
+                          "name, or a folder of route scenarios (the GTFS import of a whole feed writes one)",
+                          field="scenario")
     return files
 
 
