@@ -12,14 +12,14 @@ TEST_EXTRAS := --extra test --extra sumo --extra gtfs --extra serve --extra rl -
 
 .PHONY: run test test-all bench lint lock clean
 
-$(VENV)/.base: requirements/run.txt pyproject.toml
+$(VENV)/.base: requirements/run.lock pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(PIP) --require-hashes -r requirements/run.txt
+	$(PIP) --require-hashes -r requirements/run.lock
 	$(PIP) --no-deps --no-build-isolation -e .
 	touch $@
 
-$(VENV)/.test: $(VENV)/.base requirements/test.txt
-	$(PIP) --require-hashes -r requirements/test.txt
+$(VENV)/.test: $(VENV)/.base requirements/test.lock
+	$(PIP) --require-hashes -r requirements/test.lock
 	touch $@
 
 run: $(VENV)/.base
@@ -37,12 +37,12 @@ test-all: $(VENV)/.test
 # Refresh the lock to today's newest releases within pyproject.toml's ranges, then run the whole
 # suite in a new environment built from it; a refresh that breaks a test is put back.
 lock: $(VENV)/.test
-	cp requirements/run.txt requirements/run.txt.old && cp requirements/test.txt requirements/test.txt.old
-	$(LOCK) $(TEST_EXTRAS) -o requirements/test.txt --upgrade
-	$(LOCK) -c requirements/test.txt -o requirements/run.txt --upgrade  # the same versions, fewer packages
+	cp requirements/run.lock requirements/run.lock.old && cp requirements/test.lock requirements/test.lock.old
+	$(LOCK) $(TEST_EXTRAS) -o requirements/test.lock --upgrade
+	$(LOCK) -c requirements/test.lock -o requirements/run.lock --upgrade  # the same versions, fewer packages
 	rm -rf .venv-lock
 	if $(MAKE) test-all VENV=.venv-lock; then rm requirements/*.old; \
-	else mv requirements/run.txt.old requirements/run.txt; mv requirements/test.txt.old requirements/test.txt; \
+	else mv requirements/run.lock.old requirements/run.lock; mv requirements/test.lock.old requirements/test.lock; \
 	  echo "the refreshed lock fails the suite: kept the old one"; exit 1; fi
 	rm -rf .venv-lock
 

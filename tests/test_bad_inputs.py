@@ -181,45 +181,24 @@ def test_a_fifo_as_demand_is_refused_at_once(tmp_path, capsys):
 
 
 # --- a full disk ------------------------------------------------------------------------------
-@pytest.fixture
-def small_disk(tmp_path: Path) -> Iterator[Path]:
-    """A 48 KiB tmpfs: a disk that fills up while a run is written."""
-    disk = tmp_path / "disk"
-    disk.mkdir()
-    why = "the tmpfs needs root; test_a_disk_that_fills_up_is_one_line_without_root covers the case in-process"
+def _mount_small_tmpfs(disk: Path) -> bool:
+    """Mount a 48 KiB tmpfs on ``disk`` (root only): a real disk that fills up while a run is written."""
     try:
         mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=48k", "tmpfs", str(disk)], capture_output=True,
                                  text=True, timeout=30)
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        pytest.skip(f"cannot mount a 48 KiB tmpfs on this machine ({exc}): {why}")
-    if mounted.returncode != 0:
-        pytest.skip(f"cannot mount a 48 KiB tmpfs on this machine ({mounted.stderr.strip()}): {why}")
-    try:
-        yield disk
-    finally:
-        subprocess.run(["umount", str(disk)], capture_output=True, timeout=30)
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return mounted.returncode == 0
 
 
-FULL_DISK_CASES = [SIMULATE, [*COMPARE[:-2], "--workers", "2"]]
-
-
-@pytest.mark.parametrize("argv", FULL_DISK_CASES, ids=["simulate", "compare"])
-def test_a_full_disk_is_one_line_and_leaves_nothing_half_written(small_disk, capsys, argv, monkeypatch):
-    monkeypatch.chdir(small_disk)
-    refused(capsys, "--out: cannot write out: No space left on device; free some space and run it again",
-            *argv, "--out", "out")
-    assert snapshot(small_disk) == {}  # no output, no temporary, no half-written resume store
-
-
-@pytest.fixture
-def parquet_disk_fills(monkeypatch: pytest.MonkeyPatch) -> None:
+def _fill_parquet_writes(monkeypatch: pytest.MonkeyPatch) -> None:
     """A disk that fills up while the tables are written, simulated in this process (no root needed).
 
     Every table of a run goes through ``pyarrow.parquet.write_table``. Here each process (the
     command's and each forked worker's) has 16 KiB left for tables: a table that does not fit is
     written as far as it fits and then fails as pyarrow fails on a full disk, an ``OSError`` with
     errno ENOSPC and pyarrow's own text. The first tables of a run fit, so the disk fills up in the
-    middle of the run's folder, as the 48 KiB tmpfs of the case above does for real.
+    middle of the run's folder, as the 48 KiB tmpfs does for real.
     """
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -244,13 +223,31 @@ def parquet_disk_fills(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(pq, "write_table", write_table)
 
 
-@pytest.mark.parametrize("argv", FULL_DISK_CASES, ids=["simulate", "compare"])
-def test_a_disk_that_fills_up_is_one_line_without_root(parquet_disk_fills, tmp_path, capsys, argv, monkeypatch):
-    # the same inputs as the tmpfs case, on any machine: ENOSPC simulated in-process (parquet_disk_fills)
-    monkeypatch.chdir(tmp_path)
+@pytest.fixture(params=["tmpfs", "in-process"])
+def full_disk(request: pytest.FixtureRequest, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
+    """A folder on a disk that fills up: a 48 KiB tmpfs, and ENOSPC simulated in-process.
+
+    Both run on every machine: where the tmpfs cannot be mounted (not root) its case fills the disk
+    in-process too, so the check is never skipped.
+    """
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    mounted = request.param == "tmpfs" and _mount_small_tmpfs(disk)
+    if not mounted:
+        _fill_parquet_writes(monkeypatch)
+    try:
+        yield disk
+    finally:
+        if mounted:
+            subprocess.run(["umount", str(disk)], capture_output=True, timeout=30)
+
+
+@pytest.mark.parametrize("argv", [SIMULATE, [*COMPARE[:-2], "--workers", "2"]], ids=["simulate", "compare"])
+def test_a_full_disk_is_one_line_and_leaves_nothing_half_written(full_disk, capsys, argv, monkeypatch):
+    monkeypatch.chdir(full_disk)
     refused(capsys, "--out: cannot write out: No space left on device; free some space and run it again",
             *argv, "--out", "out")
-    assert snapshot(tmp_path) == {}  # no output, no temporary, no half-written resume store
+    assert snapshot(full_disk) == {}  # no output, no temporary, no half-written resume store
 
 
 # --- flags --------------------------------------------------------------------------------------

@@ -51,7 +51,7 @@ def _requirements(extras: tuple[str, ...]) -> list[Requirement]:
     return reqs
 
 
-@pytest.mark.parametrize(("lock", "extras"), [("run.txt", ()), ("test.txt", LOCKED_EXTRAS)])
+@pytest.mark.parametrize(("lock", "extras"), [("run.lock", ()), ("test.lock", LOCKED_EXTRAS)])
 def test_every_dependency_is_pinned_in_range_with_hashes(lock: str, extras: tuple[str, ...]) -> None:
     pins = _pins(lock)
     for req in _requirements(extras):
@@ -67,6 +67,6 @@ def test_every_dependency_is_pinned_in_range_with_hashes(lock: str, extras: tupl
 
 
 def test_the_run_lock_is_the_test_lock_less_the_extras() -> None:
-    run, test = _pins("run.txt"), _pins("test.txt")
+    run, test = _pins("run.lock"), _pins("test.lock")
     for name, (version, _) in run.items():
-        assert name in test and test[name][0] == version, f"{name}: run.txt has {version}, test.txt {test.get(name)}"
+        assert name in test and test[name][0] == version, f"{name}: run.lock has {version}, test.lock {test.get(name)}"

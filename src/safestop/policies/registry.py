@@ -15,6 +15,7 @@ process.
 
 from __future__ import annotations
 
+import contextlib
 import re
 from collections.abc import Mapping
 from typing import Any, TypeVar
@@ -79,10 +80,8 @@ def parse_value(text: str) -> object:
     if low in ("true", "false"):
         return low == "true"
     for kind in (int, float):
-        try:
+        with contextlib.suppress(ValueError):
             return kind(text)
-        except ValueError:
-            pass
     return text
 
 

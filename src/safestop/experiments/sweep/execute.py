@@ -27,14 +27,11 @@ from dataclasses import dataclass, field
 from importlib.metadata import version
 from itertools import islice
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 from safestop.errors import ConfigError
 from safestop.experiments.sweep.plan import PlannedRun, RunTask, SweepPlan
 from safestop.experiments.sweep.store import ResultStore
-
-if TYPE_CHECKING:
-    pass
 
 __all__ = [
     "RunOutcome",
