@@ -260,6 +260,11 @@ class HoldingPolicy(NoControlPolicy):
         """The mean hold the rule gives a bus at a control stop in steady state (its virtual bus holds it)."""
         return 0.0
 
+    def _set_slack(self, given: float | None) -> None:
+        """The slack of a rule that declares one: the value given, else (until :meth:`resolve_slack`) the default."""
+        self._slack_given = given
+        self.slack_s = self.default_slack_s if given is None else float(given)
+
     def resolve_slack(self, scenario: Scenario) -> None:
         """Take the scenario's ``operations.control_slack_s`` as the slack if the policy was given none."""
         if getattr(self, "_slack_given", 0.0) is None:
@@ -455,8 +460,7 @@ class ForwardHeadwayPolicy(HoldingPolicy):
     def __init__(self, params: PolicyParams | None = None, /, **values: Any) -> None:
         super().__init__(params, **values)
         self.gain = float(self.params.gain)
-        self._slack_given = self.params.slack_s
-        self.slack_s = self.default_slack_s if self._slack_given is None else float(self._slack_given)
+        self._set_slack(self.params.slack_s)
         self.target = self.params.target_headway_s
 
     def target_headway_s(self) -> float:
@@ -498,8 +502,7 @@ class TwoWayPolicy(HoldingPolicy):
     def __init__(self, params: PolicyParams | None = None, /, **values: Any) -> None:
         super().__init__(params, **values)
         self.gain = float(self.params.gain)
-        self._slack_given = self.params.slack_s
-        self.slack_s = self.default_slack_s if self._slack_given is None else float(self._slack_given)
+        self._set_slack(self.params.slack_s)
 
     def expected_hold_s(self) -> float:
         """The slack: the backward and forward headways have equal means."""
@@ -570,8 +573,7 @@ class ScheduleHoldingPolicy(HoldingPolicy):
     def __init__(self, params: PolicyParams | None = None, /, **values: Any) -> None:
         super().__init__(params, **values)
         self.gain = float(self.params.gain)
-        self._slack_given = self.params.slack_s
-        self.slack_s = self.default_slack_s if self._slack_given is None else float(self._slack_given)
+        self._set_slack(self.params.slack_s)
         self.beta = self.params.beta
         self._arrival_dev: dict[int, float] = {}  # per stop: the arrival deviation of the last bus there
         self._leader_dev: dict[int, float] = {}  # per bus: that of the bus before it at its stop
