@@ -8,7 +8,7 @@ be worked out by hand.
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any, TypeVar
 
 import pytest
@@ -209,3 +209,19 @@ def pytest_configure(config: pytest.Config) -> None:
     for horizon in (5, "trip"):
         simulate(make_policy("lookahead", horizon_s=horizon), BuiltinPlant(builtin_scenario("bellaire")),
                  seed=0, duration_s=120, record_timing=False)
+
+
+@pytest.fixture
+def quiet_space_bounds() -> Iterator[None]:
+    """Silence the env checkers' warnings about what the spaces mean to be (docs/rl.md).
+
+    The unbounded Box entries (lag, queues, schedule) and a hold in seconds, which is neither
+    symmetric nor normalised, are intended.
+    """
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*infinity.*")
+        warnings.filterwarnings("ignore", message=".*different from the unwrapped version.*")
+        warnings.filterwarnings("ignore", message=".*symmetric and normalized space.*")
+        yield

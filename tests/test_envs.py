@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import tomllib
-import warnings
 from pathlib import Path
 
 import gymnasium
@@ -29,13 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CAIRNS = ROOT / "tests" / "data" / "gtfs" / "cairns-translink-2014.zip"
 
 
-@pytest.fixture(autouse=True)
-def _quiet_space_bounds():
-    # The checkers warn about the unbounded Box entries (lag, queues, schedule): intended, see docs/rl.md.
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*infinity.*")
-        warnings.filterwarnings("ignore", message=".*different from the unwrapped version.*")
-        yield
+pytestmark = pytest.mark.usefixtures("quiet_space_bounds")  # the checkers' intended warnings (conftest)
 
 
 def masked_random(seed: int):

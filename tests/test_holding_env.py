@@ -3,8 +3,6 @@ holding rules as agents against ``simulate`` and ``compare``, the headway-varian
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pandas as pd
 import pytest
@@ -20,14 +18,7 @@ from safestop.sim.results import TABLES
 from safestop.sim.service_measures import headway_table
 from safestop.sim.simulator import simulate
 
-
-@pytest.fixture(autouse=True)
-def _quiet_space_bounds():
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*infinity.*")
-        warnings.filterwarnings("ignore", message=".*different from the unwrapped version.*")
-        warnings.filterwarnings("ignore", message=".*symmetric and normalized space.*")  # a hold is in seconds
-        yield
+pytestmark = pytest.mark.usefixtures("quiet_space_bounds")  # the checkers' intended warnings (conftest)
 
 
 def small_corridor():

@@ -3,8 +3,6 @@ headline task, and ``safestop rl benchmark``'s files and bad flags."""
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pandas as pd
 import pytest
@@ -13,14 +11,7 @@ from safestop.envs.benchmark import benchmark, reference_agents, run_task_agent
 from safestop.envs.tasks import TASKS, get_task
 from safestop.errors import FieldError
 
-
-@pytest.fixture(autouse=True)
-def _quiet_space_bounds():
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*infinity.*")
-        warnings.filterwarnings("ignore", message=".*different from the unwrapped version.*")
-        warnings.filterwarnings("ignore", message=".*symmetric and normalized space.*")  # a hold is in seconds
-        yield
+pytestmark = pytest.mark.usefixtures("quiet_space_bounds")  # the checkers' intended warnings (conftest)
 
 
 # --- tasks and scores ------------------------------------------------------------------------------------
