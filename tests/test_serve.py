@@ -24,21 +24,14 @@ from safestop.serve.app import FeedSource, ServeOptions, _poll_once, create_app,
 from safestop.serve.engine import EDGE_REASONS, AdvisoryService, Route
 from safestop.serve.feed import FeedDecodeError, VehicleReport, decode_feed, encode_feed
 from safestop.serve.geometry import BELLAIRE_CENTRE, RouteShape
-from safestop.serve.replay import REPLAY_EPOCH_S
-
-EPOCH = REPLAY_EPOCH_S
-PB = {"Content-Type": "application/x-protobuf"}
-BASE = "http://127.0.0.1"  # a served name: any other Host is refused
+from serve_support import BASE, EPOCH, PB, bellaire_4bus_route, fresh_service
 
 
 @pytest.fixture(scope="module")
 def route() -> Route:
-    return Route.build(builtin_scenario("bellaire-4bus"), None, "lookahead", 5)
+    return bellaire_4bus_route()
 
 
-def _service(route: Route, **kw: object) -> AdvisoryService:
-    fresh = Route.build(route.scenario, route.estimator.shape, "lookahead", 5)
-    return AdvisoryService([fresh], epoch_s=EPOCH, feed_clock=True, **kw)  # type: ignore[arg-type]
 
 
 def _report(service: AdvisoryService, bus: int, t_s: int, loop_m: float, *, trip: int | None = 0,
@@ -125,7 +118,7 @@ def test_a_message_projected_at_once_is_each_report_projected_alone(
 
 
 def test_advice_for_a_reported_bus_comes_from_the_controller(route: Route) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     with TestClient(create_app(service), base_url=BASE) as client:
         resp = _post(client, [_report(service, 0, 60, 200.0)], 60)
         assert resp.status_code == 200 and resp.json()["accepted"] == 1
@@ -153,7 +146,7 @@ def test_advice_for_a_reported_bus_comes_from_the_controller(route: Route) -> No
 
 
 def test_every_bad_report_is_skipped_with_a_counted_reason_and_the_last_advice_kept(route: Route) -> None:
-    service = _service(route, stale_s=30.0)
+    service = fresh_service(route, stale_s=30.0)
     with TestClient(create_app(service, ServeOptions(max_body_bytes=5000)), base_url=BASE) as client:
         assert _post(client, [_report(service, 0, 100, 300.0)], 100).json()["accepted"] == 1
         good = client.get("/v1/advice/v0").json()
@@ -190,7 +183,7 @@ def test_every_bad_report_is_skipped_with_a_counted_reason_and_the_last_advice_k
 
 
 def test_writes_need_the_token_when_one_is_set(route: Route) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     with TestClient(create_app(service, ServeOptions(token="s3cret")), base_url=BASE) as client:
         feed = encode_feed([_report(service, 0, 100, 300.0)], EPOCH + 100)
         assert client.post("/v1/vehicle-positions", content=feed, headers=PB).status_code == 401
@@ -235,7 +228,7 @@ def test_the_estimate_of_riders_on_board_lets_off_what_the_scenario_expects_at_a
 
 
 def test_stop_counts_and_onboard_counts_set_the_estimate(route: Route) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     with TestClient(create_app(service), base_url=BASE) as client:
         counts = {"timestamp": EPOCH + 100, "stops": [{"stop": 2, "waiting": 7}],
                   "vehicles": [{"vehicle_id": "v0", "onboard": 12}]}
@@ -249,7 +242,7 @@ def test_stop_counts_and_onboard_counts_set_the_estimate(route: Route) -> None:
 
 
 def test_event_stream_sends_snapshots(route: Route) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     with TestClient(create_app(service), base_url=BASE) as client:
         _post(client, [_report(service, 0, 100, 300.0)], 100)
         with client.stream("GET", "/v1/advice/stream?max_events=1") as resp:
@@ -269,7 +262,7 @@ def _slow_app() -> FastAPI:
 
 
 def test_a_feed_url_that_is_down_or_slow_is_counted_and_serving_goes_on(route: Route) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     with running_server(_slow_app()) as slow_url:
         async def poll_both() -> None:
             async with httpx.AsyncClient(timeout=0.3) as client:
@@ -286,7 +279,7 @@ def test_a_feed_url_that_is_down_or_slow_is_counted_and_serving_goes_on(route: R
 
 
 def test_a_polled_file_feeds_the_service(route: Route, tmp_path: Path) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     feed = tmp_path / "positions.pb"
     feed.write_bytes(encode_feed([_report(service, 0, 100, 300.0)], EPOCH + 100))
 
@@ -301,7 +294,7 @@ def test_a_polled_file_feeds_the_service(route: Route, tmp_path: Path) -> None:
 def test_nothing_is_written_outside_the_data_folder(route: Route, tmp_path: Path,
                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
-    service = _service(route)
+    service = fresh_service(route)
     data = tmp_path / "data"
     with TestClient(create_app(service, ServeOptions(data_dir=data, record=True)), base_url=BASE) as client:
         _post(client, [_report(service, 0, 100, 300.0)], 100)
@@ -313,7 +306,7 @@ def test_nothing_is_written_outside_the_data_folder(route: Route, tmp_path: Path
 
 def test_a_recorded_feed_replays_into_advice(route: Route) -> None:
     recorded = Path(__file__).parent / "data" / "serve" / "bellaire-4bus-noisy.ndjson"
-    service = _service(route)
+    service = fresh_service(route)
     with TestClient(create_app(service), base_url=BASE) as client:
         lines = recorded.read_text().splitlines()
         for line in lines:

@@ -15,11 +15,7 @@ from safestop.serve.app import create_app
 from safestop.serve.board import BUNCHING_SHARE, TRAIL_SPAN_S, TRAIL_STEP_S, Trail, headways
 from safestop.serve.engine import AdvisoryService, Route
 from safestop.serve.feed import VehicleReport, encode_feed
-from safestop.serve.replay import REPLAY_EPOCH_S
-
-EPOCH = REPLAY_EPOCH_S
-PB = {"Content-Type": "application/x-protobuf"}
-BASE = "http://127.0.0.1"
+from serve_support import BASE, EPOCH, PB
 
 
 def _route(name: str = "bellaire-4bus") -> Route:

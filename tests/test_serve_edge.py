@@ -24,21 +24,14 @@ from safestop.model.plant import DWELL
 from safestop.serve.app import FeedSource, ServeOptions, create_app, running_server
 from safestop.serve.engine import MAX_PENDING_IDS, AdvisoryService, IngestResult, Route
 from safestop.serve.feed import VehicleReport, encode_feed
-from safestop.serve.replay import REPLAY_EPOCH_S
-
-EPOCH = REPLAY_EPOCH_S
-PB = {"Content-Type": "application/x-protobuf"}
-BASE = "http://127.0.0.1"
+from serve_support import BASE, EPOCH, PB, bellaire_4bus_route, fresh_service
 
 
 @pytest.fixture(scope="module")
 def route() -> Route:
-    return Route.build(builtin_scenario("bellaire-4bus"), None, "lookahead", 5)
+    return bellaire_4bus_route()
 
 
-def _service(route: Route, **kw: object) -> AdvisoryService:
-    fresh = Route.build(route.scenario, route.estimator.shape, "lookahead", 5)
-    return AdvisoryService([fresh], epoch_s=EPOCH, feed_clock=True, **kw)  # type: ignore[arg-type]
 
 
 def _good(service: AdvisoryService, t_s: int, bus: int = 0, vehicle: str | None = None) -> VehicleReport:
@@ -93,7 +86,7 @@ NAN, INF = math.nan, math.inf
 ])
 def test_a_number_out_of_bounds_is_a_422_with_its_reason(route: Route, fields: dict[str, float],
                                                          reason: str) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     with TestClient(create_app(service), base_url=BASE) as client:
         client.post("/v1/vehicle-positions", content=encode_feed([_good(service, 99)], EPOCH + 99), headers=PB)
         resp = client.post("/v1/vehicle-positions", content=_message(service, 100, **fields), headers=PB)
@@ -105,7 +98,7 @@ def test_a_number_out_of_bounds_is_a_422_with_its_reason(route: Route, fields: d
 
 @pytest.mark.parametrize("field", ["latitude", "speed", "odometer"])
 def test_json_nan_and_infinity_are_refused_too(route: Route, field: str) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     body = json.loads(encode_feed([_good(service, 100)], EPOCH + 100, as_json=True))
     body["entity"][0]["vehicle"]["position"][field] = "NaN"
     with TestClient(create_app(service), base_url=BASE) as client:
@@ -118,7 +111,7 @@ def test_json_nan_and_infinity_are_refused_too(route: Route, field: str) -> None
 
 
 def test_good_reports_beside_a_bad_one_get_their_advice(route: Route) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     msg = rt.FeedMessage()
     msg.ParseFromString(encode_feed([_good(service, 100, 0), _good(service, 100, 1)], EPOCH + 100))
     msg.entity[1].vehicle.position.latitude = NAN
@@ -131,7 +124,7 @@ def test_good_reports_beside_a_bad_one_get_their_advice(route: Route) -> None:
 
 
 def test_a_bus_repeated_in_a_message_is_decided_once(route: Route) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     copies = [_good(service, 100)] * 300 + [_good(service, 101)]  # the newest copy is the one taken
     with TestClient(create_app(service), base_url=BASE) as client:
         resp = client.post("/v1/vehicle-positions", content=encode_feed(copies, EPOCH + 101), headers=PB)
@@ -146,7 +139,7 @@ def test_a_bus_repeated_in_a_message_is_decided_once(route: Route) -> None:
 
 
 def test_a_message_of_more_vehicles_than_the_limit_is_refused_whole(route: Route) -> None:
-    service = _service(route, max_vehicles=20)
+    service = fresh_service(route, max_vehicles=20)
     reports = [_good(service, 100, 0, vehicle=f"x{i}") for i in range(21)]
     with TestClient(create_app(service), base_url=BASE) as client:
         resp = client.post("/v1/vehicle-positions", content=encode_feed(reports, EPOCH + 100), headers=PB)
@@ -157,7 +150,7 @@ def test_a_message_of_more_vehicles_than_the_limit_is_refused_whole(route: Route
 
 def test_a_message_of_10000_vehicles_on_known_trips_is_refused_at_once(route: Route) -> None:
     """The issue's 624 KB message: refused whole before any report is folded, and the service answers."""
-    service = _service(route)
+    service = fresh_service(route)
     reports = [_good(service, 100, i % 4, vehicle=f"fleet-{i}") for i in range(10_000)]
     body = encode_feed(reports, EPOCH + 100)
     assert len(body) > 500_000
@@ -172,7 +165,7 @@ def test_a_message_of_10000_vehicles_on_known_trips_is_refused_at_once(route: Ro
 
 def test_5000_vehicles_on_the_trips_of_4_buses_are_decided_once_per_bus(route: Route) -> None:
     """Under the cap, many vehicles claiming the same blocks cost one decision per bus, not per report."""
-    service = _service(route)
+    service = fresh_service(route)
     reports = [_good(service, 100, i % 4, vehicle=f"fleet-{i}") for i in range(5000)]
     with TestClient(create_app(service), base_url=BASE) as client:
         resp = client.post("/v1/vehicle-positions", content=encode_feed(reports, EPOCH + 100), headers=PB)
@@ -191,7 +184,7 @@ def test_5000_vehicles_on_the_trips_of_4_buses_are_decided_once_per_bus(route: R
     (str(EPOCH - 3600), "too_old"),
 ])
 def test_stop_counts_check_their_timestamp(route: Route, timestamp: str, reason: str) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     with TestClient(create_app(service), base_url=BASE) as client:
         client.post("/v1/vehicle-positions", content=encode_feed([_good(service, 100)], EPOCH + 100), headers=PB)
         body = '{"timestamp": ' + timestamp + ', "stops": [{"stop": 1, "waiting": 3}]}'
@@ -204,7 +197,7 @@ def test_stop_counts_check_their_timestamp(route: Route, timestamp: str, reason:
 
 @pytest.mark.parametrize("waiting", ["1e9", "2.5", "-1", "true", '"3"'])
 def test_stop_counts_are_whole_numbers_in_range(route: Route, waiting: str) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     with TestClient(create_app(service), base_url=BASE) as client:
         body = '{"timestamp": ' + str(EPOCH) + ', "stops": [{"stop": 1, "waiting": ' + waiting + '}]}'
         resp = client.post("/v1/stop-counts", content=body, headers={"Content-Type": "application/json"})
@@ -213,7 +206,7 @@ def test_stop_counts_are_whole_numbers_in_range(route: Route, waiting: str) -> N
 
 
 def test_onboard_counts_of_unknown_vehicles_are_kept_up_to_a_limit(route: Route) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     with TestClient(create_app(service), base_url=BASE) as client:
         sent, accepted = 0, 0
         while sent < MAX_PENDING_IDS + 2000:
@@ -229,7 +222,7 @@ def test_onboard_counts_of_unknown_vehicles_are_kept_up_to_a_limit(route: Route)
 
 def test_counts_for_200000_unknown_vehicle_ids_are_not_stored_without_limit(route: Route) -> None:
     """The issue's 200,000 ids, 5,000 a post: the first MAX_PENDING_IDS kept, every other one counted."""
-    service = _service(route)
+    service = fresh_service(route)
     with TestClient(create_app(service), base_url=BASE) as client:
         statuses = []
         for start in range(0, 200_000, 5000):
@@ -244,7 +237,7 @@ def test_counts_for_200000_unknown_vehicle_ids_are_not_stored_without_limit(rout
 
 
 def test_a_body_trickled_in_is_cut_off(route: Route) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     with running_server(create_app(service, ServeOptions(body_timeout_s=1.0))) as url:
         host, port = url.removeprefix("http://").split(":")
         started = time.monotonic()
@@ -272,7 +265,7 @@ def test_a_body_trickled_in_is_cut_off(route: Route) -> None:
 
 
 def test_the_poll_loop_reads_a_good_file_after_a_bad_one(route: Route, tmp_path: Path) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     feed = tmp_path / "positions.pb"
     feed.write_bytes(_message(service, 100, latitude=NAN))
     opts = ServeOptions(feed=FeedSource(str(feed), poll_s=0.1))
@@ -295,7 +288,7 @@ def test_the_poll_loop_reads_a_good_file_after_a_bad_one(route: Route, tmp_path:
 
 def test_the_poll_loop_survives_what_the_service_does_not_expect(route: Route, tmp_path: Path) -> None:
     """A poll that raises something unforeseen is counted, and polling goes on."""
-    service = _service(route)
+    service = fresh_service(route)
     feed = tmp_path / "positions.pb"
     feed.write_bytes(encode_feed([_good(service, 100)], EPOCH + 100))
     calls = {"n": 0}
@@ -318,7 +311,7 @@ def test_the_poll_loop_survives_what_the_service_does_not_expect(route: Route, t
 
 def test_unknown_vehicles_and_trips_are_shown_and_logged_at_most_once_a_minute(
         route: Route, caplog: pytest.LogCaptureFixture) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     strangers = [VehicleReport(f"stranger-{i}", "no-such-trip", None, EPOCH + 100, 29.7, -95.45) for i in range(3)]
     lost = [VehicleReport("lost-7", None, None, EPOCH + 100, 29.7, -95.45)]
     with caplog.at_level("WARNING", logger="safestop.serve"), TestClient(create_app(service), base_url=BASE) as c:
@@ -334,7 +327,7 @@ def test_unknown_vehicles_and_trips_are_shown_and_logged_at_most_once_a_minute(
 
 def test_reading_a_feed_while_a_poll_waits_is_not_blocked(route: Route) -> None:
     """A slow client's body does not hold up another client's report (the loop is not blocked)."""
-    service = _service(route)
+    service = fresh_service(route)
 
     async def both(url: str) -> float:
         reader, writer = await asyncio.open_connection(*url.removeprefix("http://").split(":"))
@@ -429,7 +422,7 @@ def test_serve_on_port_0_prints_the_port_it_bound(tmp_path: Path) -> None:
 @pytest.mark.parametrize("token", [None, "s3cret"])
 def test_cross_site_writes_and_foreign_hosts_are_refused_with_or_without_a_token(
         route: Route, headers: dict[str, str], status: int, reason: str, token: str | None) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     auth = {"Authorization": f"Bearer {token}"} if token else {}
     with TestClient(create_app(service, ServeOptions(token=token)), base_url=BASE) as client:
         body = encode_feed([_good(service, 100)], EPOCH + 100)
@@ -443,7 +436,7 @@ def test_cross_site_writes_and_foreign_hosts_are_refused_with_or_without_a_token
 
 
 def test_every_answer_carries_a_policy_that_allows_no_inline_script(route: Route) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     with TestClient(create_app(service), base_url=BASE) as client:
         for path in ("/", "/page.js", "/docs", "/docs/init.js", "/v1/advice", "/healthz"):
             resp = client.get(path)
@@ -457,7 +450,7 @@ def test_every_answer_carries_a_policy_that_allows_no_inline_script(route: Route
 
 
 def test_the_openapi_description_has_every_body(route: Route) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     with TestClient(create_app(service), base_url=BASE) as client:
         spec = client.get("/openapi.json").json()
     assert spec["openapi"].startswith("3.1")
@@ -482,7 +475,7 @@ def test_the_openapi_description_has_every_body(route: Route) -> None:
 
 
 def test_without_counts_the_queue_drains_as_a_dwelling_bus_boards(route: Route) -> None:
-    service = _service(route)
+    service = fresh_service(route)
     r = service.routes[0]
     est, model = r.estimator, r.model
     trip = est.trip_ids[model.timetable.trip_of(0, 0)]
