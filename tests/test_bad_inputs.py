@@ -225,26 +225,30 @@ def _fill_parquet_writes(monkeypatch: pytest.MonkeyPatch) -> None:
 
 @pytest.fixture(params=["tmpfs", "in-process"])
 def full_disk(request: pytest.FixtureRequest, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Path]:
-    """A folder on a disk that fills up: a 48 KiB tmpfs, and ENOSPC simulated in-process.
+    """The working folder on a disk that fills up: a 48 KiB tmpfs, and ENOSPC simulated in-process.
 
     Both run on every machine: where the tmpfs cannot be mounted (not root) its case fills the disk
-    in-process too, so the check is never skipped.
+    in-process too, so the check is never skipped. The folder is left before the tmpfs is unmounted
+    (a working folder inside it would keep it busy).
     """
     disk = tmp_path / "disk"
     disk.mkdir()
     mounted = request.param == "tmpfs" and _mount_small_tmpfs(disk)
     if not mounted:
         _fill_parquet_writes(monkeypatch)
+    cwd = Path.cwd()
+    os.chdir(disk)
     try:
         yield disk
     finally:
+        os.chdir(cwd)
         if mounted:
-            subprocess.run(["umount", str(disk)], capture_output=True, timeout=30)
+            done = subprocess.run(["umount", str(disk)], capture_output=True, text=True, timeout=30)
+            assert done.returncode == 0, done.stderr
 
 
 @pytest.mark.parametrize("argv", [SIMULATE, [*COMPARE[:-2], "--workers", "2"]], ids=["simulate", "compare"])
-def test_a_full_disk_is_one_line_and_leaves_nothing_half_written(full_disk, capsys, argv, monkeypatch):
-    monkeypatch.chdir(full_disk)
+def test_a_full_disk_is_one_line_and_leaves_nothing_half_written(full_disk, capsys, argv):
     refused(capsys, "--out: cannot write out: No space left on device; free some space and run it again",
             *argv, "--out", "out")
     assert snapshot(full_disk) == {}  # no output, no temporary, no half-written resume store
