@@ -3,6 +3,8 @@ holding rules as agents against ``simulate`` and ``compare``, the headway-varian
 
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -11,7 +13,8 @@ from pettingzoo.test import parallel_api_test
 
 from safestop.envs.holding import FEATURES, BusHoldingEnv, BusHoldingParallelEnv, HoldingRuleAgent
 from safestop.errors import ConfigError, FieldError
-from safestop.model.builtin import corridor_scenario
+from safestop.model.builtin import corridor_data, corridor_scenario
+from safestop.model.scenario import Scenario
 from safestop.plants.builtin import BuiltinPlant
 from safestop.policies import make_policy
 from safestop.sim.results import TABLES
@@ -78,6 +81,44 @@ def test_holding_rules_as_agents_give_compares_tables_exactly():
             mine = env.result(agent.describe())
             assert mine.summary == record.summary, (spec.label, record.seed)
             pd.testing.assert_frame_equal(headway_table(mine.tables["departures"]), record.headways, check_exact=True)
+
+
+def crowded_corridor():
+    """A 6-stop corridor at 20 riders a minute: buses bunch at once, and three or four are ready in one second."""
+    data = corridor_data(stops=6, hours=1.0)
+    data["demand"]["rate_per_h"] = 1200.0
+    return Scenario.from_dict(data, source="crowded corridor")
+
+
+def test_tied_buses_in_the_env_follow_the_rules_same_second_rule():
+    """Three or four buses ready (or arrived) in one second: the rule agent holds them as compare's rule does.
+
+    Each measures from the bus before it moved by that bus's extra hold (issue 23), not a forward
+    headway of 0 for every bus after the first (the env's agent before); and ``only_between_buses``
+    skips the buses the policy skips.
+    """
+    from safestop.experiments.compare.run import compare, parse_policies
+
+    sc = crowded_corridor()
+    specs = parse_policies("forward-headway:gain=0.8:slack_s=30:measure_at=ready,"
+                           "forward-headway:gain=0.8:slack_s=30,"
+                           "forward-headway:gain=0.4:slack_s=30:measure_at=ready:only_between_buses=true")
+    result = compare(sc, specs, runs=2, first_seed=0, duration_s=1800, workers=1, timing=False)
+    for spec in specs:
+        largest_group = 0
+        for record in result.runs(spec.label):
+            agent = HoldingRuleAgent(spec.name, **dict(spec.params))
+            env = BusHoldingEnv(agent.policy.adapt_scenario(sc), duration_s=1800, plant_info=True)
+            obs, info = env.reset(seed=record.seed)
+            done = False
+            while not done:
+                obs, _, terminated, truncated, info = env.step(agent(obs, info))
+                done = terminated or truncated
+            assert env.result(agent.describe()).summary == record.summary, (spec.label, record.seed)
+            ties = Counter((stop, t) for _, stop, t, _ in agent.policy.holds)
+            largest_group = max(largest_group, *ties.values())
+        if "only_between_buses" not in spec.params:  # the case is exercised: three or more in one second
+            assert largest_group >= 3, spec.label
 
 
 def test_the_parallel_holding_env_with_a_rule_per_bus_gives_the_same_tables():

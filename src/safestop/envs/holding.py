@@ -36,7 +36,7 @@ from safestop.errors import ConfigError, FieldError
 from safestop.model.plant import DWELL, MOVE, PlantModel, PlantState
 from safestop.model.scenario import Scenario
 from safestop.policies import Policy, make_policy
-from safestop.policies.holding import is_ready, predicted_arrival_s
+from safestop.policies.holding import HoldingPolicy, is_ready, predicted_arrival_s
 from safestop.sim.results import RunResult
 
 __all__ = ["FEATURES", "BusHoldingEnv", "BusHoldingParallelEnv", "HoldingRuleAgent"]
@@ -62,10 +62,11 @@ class _Holding:
         self.cruise_level = cruise_level
         self.control = set(range(1, model.n_stops))
         self._seen: dict[int, tuple[int, int, int]] = {}
-        self._last_arrival: dict[int, int] = {}
-        self.prev_arrival: dict[int, int | None] = {}
-        self._last_ready: dict[int, int] = {}
-        self.prev_ready: dict[int, int | None] = {}
+        # per stop, the last event there (its second and bus); per bus, its leader's at its stop
+        self._last_arrival: dict[int, tuple[int, int]] = {}
+        self.prev_arrival: dict[int, tuple[int, int] | None] = {}
+        self._last_ready: dict[int, tuple[int, int]] = {}
+        self.prev_ready: dict[int, tuple[int, int] | None] = {}
         self._visit: dict[int, tuple[int, int, int]] = {}
         self.release_at: dict[int, float] = {}
         self.left_headway: dict[int, float] = {}  # the forward headway each bus last left a stop with
@@ -85,7 +86,7 @@ class _Holding:
             if self._seen.get(bus.index) != visit:
                 self._seen[bus.index] = visit
                 self.prev_arrival[bus.index] = self._last_arrival.get(bus.stop)
-                self._last_arrival[bus.stop] = bus.arrival_s
+                self._last_arrival[bus.stop] = (bus.arrival_s, bus.index)
         due = []
         for bus in dwelling:
             visit = (bus.ordinal, bus.stop, bus.arrival_s)
@@ -93,7 +94,7 @@ class _Holding:
                 continue
             self._visit[bus.index] = visit
             self.prev_ready[bus.index] = self._last_ready.get(bus.stop)
-            self._last_ready[bus.stop] = state.t_s
+            self._last_ready[bus.stop] = (state.t_s, bus.index)
             due.append(bus.index)
         return due
 
@@ -104,12 +105,16 @@ class _Holding:
 
     def forward(self, index: int, measure_at: str) -> float | None:
         """The forward headway of a deciding bus: between arrivals, or between first ready seconds."""
-        bus = self.state.buses[index]
-        if measure_at == "arrival":
-            previous = self.prev_arrival.get(index)
-            return None if previous is None else float(bus.arrival_s - previous)
-        previous = self.prev_ready.get(index)
-        return None if previous is None else float(self.state.t_s - previous)
+        previous = self.leader(index, measure_at)
+        return None if previous is None else float(self.event(index, measure_at) - previous[0])
+
+    def event(self, index: int, measure_at: str) -> int:
+        """The deciding bus's event at its stop: its arrival second, or now (its first ready second)."""
+        return self.state.buses[index].arrival_s if measure_at == "arrival" else self.state.t_s
+
+    def leader(self, index: int, measure_at: str) -> tuple[int, int] | None:
+        """(second, bus) of the event before the deciding bus's at its stop; None for the first bus there."""
+        return (self.prev_arrival if measure_at == "arrival" else self.prev_ready).get(index)
 
     def target(self) -> float:
         return float(self.model.scenario.headway)
@@ -367,9 +372,11 @@ class BusHoldingParallelEnv(ParallelEnv[str, np.ndarray, np.ndarray]):  # type: 
 class HoldingRuleAgent:
     """A holding rule of :mod:`safestop.policies.holding` as an agent of :class:`BusHoldingEnv`.
 
-    The hold is the rule's own :meth:`hold_s` on the plant's state at the decision, with the forward
-    headway the env measured as the rule measures it (``measure_at``); the env's mechanics are the
-    rule's, so the run gives the rule's tables. Needs ``plant_info=True``.
+    The hold is the rule's own decision (:meth:`~safestop.policies.holding.HoldingPolicy.decide_hold`)
+    on the plant's state, from the bus's event and its leader's at the stop as the env saw them
+    (``measure_at``), so the forward headway's corner cases are the rule's (the first bus at a stop,
+    buses ready in the same second, ``only_between_buses``); the env's mechanics are the rule's, so
+    the run gives the rule's tables. Needs ``plant_info=True``.
     """
 
     def __init__(self, policy: str | Policy, **params: Any) -> None:
@@ -384,17 +391,13 @@ class HoldingRuleAgent:
         if run is not self._run:  # a new episode (one agent may serve every bus of the PettingZoo env)
             self._run = run
             self.policy.reset(run.model)
-        hold_s = getattr(self.policy, "hold_s", None)
-        if hold_s is None:  # no control: never holds
+        if not isinstance(self.policy, HoldingPolicy):  # no control: never holds
             return np.array([0.0])
-        bus = run.state.buses[int(info["bus"])]
-        measure_at = getattr(self.policy, "measure_at", "arrival")
-        forward = run.forward(bus.index, measure_at)
-        first = getattr(self.policy, "forward_headway_s", None)
-        if forward is None and first is not None:  # the first bus at a stop: from the warm start's virtual bus
-            event = float(bus.arrival_s if measure_at == "arrival" else run.state.t_s)
-            forward = first(bus.stop, event, None)
-        return np.array([float(hold_s(run.state, bus, forward))])
+        index = int(info["bus"])
+        measure_at = self.policy.measure_at
+        hold = self.policy.decide_hold(run.state, run.state.buses[index], run.event(index, measure_at),
+                                       run.leader(index, measure_at))
+        return np.array([hold])
 
     def describe(self) -> dict[str, object]:
         return self.policy.describe()

@@ -384,20 +384,30 @@ class HoldingPolicy(NoControlPolicy):
                 event = bus.arrival_s
             else:
                 leader, event = leader_ready, t
-            forward = self.forward_headway_s(bus.stop, event, leader)
-            hold = self.hold_s(state, bus, forward)
-            if self.only_between_buses and not self.has_neighbours(state, bus):
-                hold = 0.0
-            self._release_at[bus.index] = t + hold
-            self.holds.append((bus.index, bus.stop, t, hold))
-            released = self._released.setdefault(bus.stop, {})
-            first = t + hold
-            if leader is not None and leader[0] == event:
-                lead = released.get(leader[1])
-                if lead is not None and lead[0] == event:
-                    first = lead[2]
-            released[bus.index] = (event, t + hold, first)
+            self._release_at[bus.index] = t + self.decide_hold(state, bus, event, leader)
         return super().decide(state)
+
+    def decide_hold(self, state: PlantState, bus: BusState, event_s: int, leader: tuple[int, int] | None) -> float:
+        """Decide and record the hold of ``bus``, first ready at its control stop at ``state.t_s``.
+
+        ``event_s`` is the bus's event there (``measure_at``) and ``leader`` the (second, bus) of the
+        event before it at the stop, None for the first bus there (:meth:`forward_headway_s`). The
+        hold is recorded for the same-second rule of the buses after it, so a caller that decides
+        holds itself (the holding env's rule agent) gets the rule's holds by calling this.
+        """
+        t = state.t_s
+        hold = self.hold_s(state, bus, self.forward_headway_s(bus.stop, event_s, leader))
+        if self.only_between_buses and not self.has_neighbours(state, bus):
+            hold = 0.0
+        self.holds.append((bus.index, bus.stop, t, hold))
+        released = self._released.setdefault(bus.stop, {})
+        first = t + hold
+        if leader is not None and leader[0] == event_s:
+            lead = released.get(leader[1])
+            if lead is not None and lead[0] == event_s:
+                first = lead[2]
+        released[bus.index] = (event_s, t + hold, first)
+        return hold
 
     def _release(self, state: PlantState, bus: BusState) -> bool:
         if not is_ready(self.model, state, bus):
