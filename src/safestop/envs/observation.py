@@ -12,8 +12,8 @@ Observation (a ``Dict``, every entry about the bus itself except the queues and 
 
 ``mode``
     0 in the garage (not yet in service), 1 dwelling at a stop, 2 moving, 3 done (its last trip over).
-``speed_level``
-    the speed level index ``i`` (speed level ``i * lam``), 0 while dwelling.
+``level``
+    the speed level index ``i`` (the bus moves at ``i * lam`` of the traffic speed), 0 while dwelling.
 ``stop``
     the stop it dwells at or is heading to (0 is the depot).
 ``loop_position_m``
@@ -85,7 +85,7 @@ def observation_space(model: PlantModel, duration_s: int) -> spaces.Dict:
 
     return spaces.Dict({
         "mode": spaces.Discrete(4),
-        "speed_level": spaces.Discrete(model.n_levels + 1),
+        "level": spaces.Discrete(model.n_levels + 1),
         "stop": spaces.Discrete(model.n_stops),
         "loop_position_m": box(0.0, loop),
         "distance_to_zone_m": box(-loop, loop),
@@ -125,7 +125,7 @@ def observe(model: PlantModel, state: PlantState, index: int) -> dict[str, Any]:
     ], _F32)
     return {
         "mode": mode,
-        "speed_level": bus.level if moving else 0,
+        "level": bus.level if moving else 0,
         "stop": bus.stop,
         "loop_position_m": values[0:1],
         "distance_to_zone_m": values[1:2],
