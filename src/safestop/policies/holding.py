@@ -437,23 +437,27 @@ class HoldingPolicy(NoControlPolicy):
         return list(spec)
 
 
-class ForwardHeadwayPolicy(HoldingPolicy):
-    """Forward-headway holding (Daganzo 2009): hold max(0, slack + gain (H - forward headway))."""
+def _slack_param(default_s: float, what: str = "seconds added to every hold") -> float | None:
+    """A rule's ``slack_s``: unset, the scenario's control slack, else ``default_s`` (its ``default_slack_s``)."""
+    return param(None, f"{what} (default: the scenario's control slack, else {default_s:g} s)", low=0.0, unit="s")
 
-    name = "forward-headway"
-    default_slack_s = 20.0
+
+_HEADWAY_EVENT = "the event forward headways are measured between: the arrivals or the first ready seconds"
+
+
+class _SlackRule(HoldingPolicy):
+    """A holding rule of a gain and a slack (forward-headway, two-way, schedule-holding).
+
+    Each rule declares its own ``gain`` and ``slack_s`` (their defaults and help differ), in this
+    order after :class:`HoldingPolicy`'s parameters; this class reads them.
+    """
 
     @dataclass(frozen=True)
     class Params(HoldingPolicy.Params):
-        """The parameters this policy declares (its help is in `safestop policies`)."""
+        """The parameters every rule of a gain and a slack declares."""
 
-        gain: float = param(0.5, "share of the headway error the hold makes up", low=0.0, high=1.0)
-        slack_s: float | None = param(None, "seconds added to every hold (default: the scenario's control "
-                                      "slack, else 20 s)", low=0.0, unit="s")
-        target_headway_s: float | None = param(None, "the headway aimed at (default: the scenario's)", low=0.0,
-                                               low_open=True, unit="s")
-        measure_at: Literal["arrival", "ready"] = param("arrival", "the event forward headways are measured "
-                                                        "between: the arrivals or the first ready seconds")
+        gain: float = param(0.5, "share of the rule's error the hold makes up", low=0.0, high=1.0)
+        slack_s: float | None = _slack_param(HoldingPolicy.default_slack_s)
 
     params: Params
 
@@ -461,6 +465,28 @@ class ForwardHeadwayPolicy(HoldingPolicy):
         super().__init__(params, **values)
         self.gain = float(self.params.gain)
         self._set_slack(self.params.slack_s)
+
+
+class ForwardHeadwayPolicy(_SlackRule):
+    """Forward-headway holding (Daganzo 2009): hold max(0, slack + gain (H - forward headway))."""
+
+    name = "forward-headway"
+    default_slack_s = 20.0
+
+    @dataclass(frozen=True)
+    class Params(_SlackRule.Params):
+        """The parameters this policy declares (its help is in `safestop policies`)."""
+
+        gain: float = param(0.5, "share of the headway error the hold makes up", low=0.0, high=1.0)
+        slack_s: float | None = _slack_param(20.0)
+        target_headway_s: float | None = param(None, "the headway aimed at (default: the scenario's)", low=0.0,
+                                               low_open=True, unit="s")
+        measure_at: Literal["arrival", "ready"] = param("arrival", _HEADWAY_EVENT)
+
+    params: Params
+
+    def __init__(self, params: PolicyParams | None = None, /, **values: Any) -> None:
+        super().__init__(params, **values)
         self.target = self.params.target_headway_s
 
     def target_headway_s(self) -> float:
@@ -480,29 +506,22 @@ class ForwardHeadwayPolicy(HoldingPolicy):
                 "target_headway_s": self.target_headway_s() if self._model is not None else self.target}
 
 
-class TwoWayPolicy(HoldingPolicy):
+class TwoWayPolicy(_SlackRule):
     """Two-way holding (backward-forward): hold max(0, slack + gain (backward - forward headway))."""
 
     name = "two-way"
     default_slack_s = 10.0
 
     @dataclass(frozen=True)
-    class Params(HoldingPolicy.Params):
+    class Params(_SlackRule.Params):
         """The parameters this policy declares (its help is in `safestop policies`)."""
 
         gain: float = param(0.5, "share of the backward minus the forward headway held (0.5 splits it)",
                             low=0.0, high=1.0)
-        slack_s: float | None = param(None, "seconds added to every hold (default: the scenario's control "
-                                      "slack, else 10 s)", low=0.0, unit="s")
-        measure_at: Literal["arrival", "ready"] = param("arrival", "the event forward headways are measured "
-                                                        "between: the arrivals or the first ready seconds")
+        slack_s: float | None = _slack_param(10.0)
+        measure_at: Literal["arrival", "ready"] = param("arrival", _HEADWAY_EVENT)
 
     params: Params
-
-    def __init__(self, params: PolicyParams | None = None, /, **values: Any) -> None:
-        super().__init__(params, **values)
-        self.gain = float(self.params.gain)
-        self._set_slack(self.params.slack_s)
 
     def expected_hold_s(self) -> float:
         """The slack: the backward and forward headways have equal means."""
@@ -543,7 +562,7 @@ class SelfCoordinatingPolicy(HoldingPolicy):
         return {**super().describe(), "gain": self.gain}
 
 
-class ScheduleHoldingPolicy(HoldingPolicy):
+class ScheduleHoldingPolicy(_SlackRule):
     """Schedule-based "simple control" (Xuan, Argote & Daganzo 2011): keep a share of the lateness.
 
     ``measure_at = "ready"`` (the default) holds ``max(0, slack + gain e_a - e_r)`` at the ready
@@ -557,12 +576,11 @@ class ScheduleHoldingPolicy(HoldingPolicy):
     default_slack_s = 20.0
 
     @dataclass(frozen=True)
-    class Params(HoldingPolicy.Params):
+    class Params(_SlackRule.Params):
         """The parameters this policy declares (its help is in `safestop policies`)."""
 
         gain: float = param(0.2, "share of the arrival lateness kept", low=0.0, high=1.0)
-        slack_s: float | None = param(None, "seconds of slack the virtual schedule adds at every control stop "
-                                      "(default: the scenario's control slack, else 20 s)", low=0.0, unit="s")
+        slack_s: float | None = _slack_param(20.0, "seconds of slack the virtual schedule adds at every control stop")
         measure_at: Literal["ready", "arrival"] = param("ready", "the form of the rule: at the first ready "
                                                         "second, or the paper's at arrival")
         beta: float | None = param(None, "arrival form: the dwell's share of the headway (default: the stop's "
@@ -572,8 +590,6 @@ class ScheduleHoldingPolicy(HoldingPolicy):
 
     def __init__(self, params: PolicyParams | None = None, /, **values: Any) -> None:
         super().__init__(params, **values)
-        self.gain = float(self.params.gain)
-        self._set_slack(self.params.slack_s)
         self.beta = self.params.beta
         self._arrival_dev: dict[int, float] = {}  # per stop: the arrival deviation of the last bus there
         self._leader_dev: dict[int, float] = {}  # per bus: that of the bus before it at its stop

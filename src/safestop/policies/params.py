@@ -4,12 +4,12 @@ A policy declares its parameters as a frozen dataclass named ``Params`` on its c
 parameter, with :func:`param` giving the default, the help and the bounds; the annotation is the
 type::
 
-    class ForwardHeadwayPolicy(HoldingPolicy):
-        name = "forward-headway"
+    class SelfCoordinatingPolicy(HoldingPolicy):
+        name = "self-coordinating"
 
         @dataclass(frozen=True)
         class Params(HoldingPolicy.Params):
-            gain: float = param(0.5, "share of the headway error made up by the hold", low=0.0, high=1.0)
+            gain: float = param(0.3, "share of the backward headway held", low=0.0, high=1.0, high_open=True)
 
         params: Params
 
