@@ -51,7 +51,7 @@ def j_from_tables(scenario: Scenario, result) -> float:
     traj, stops = result.tables["trajectory"], result.tables["stops"]
     cost = scenario.cost
     ud_max = scenario.speed.max_level - scenario.speed.level_step
-    u = traj["speed_level"].to_numpy()
+    u = traj["speed_ratio"].to_numpy()
     at_depot = traj["stop"].eq(0).fillna(False).to_numpy(bool)
     speed = np.where(at_depot, 0.0, cost.a3 * ((u - 1.0) ** 2 + (u - ud_max) ** 2))
     position = cost.a2 * (traj["desired_position_m"] - traj["position_m"]).to_numpy()

@@ -667,7 +667,7 @@ def check_invariants(result: RunResult, sc: Scenario) -> None:
         assert np.array_equal(tr["onboard"].to_numpy(), ledger)
     # speed limits: levels on the grid, one step a second, never 0 between stops
     for _, tr in traj.groupby("bus"):
-        u = tr["speed_level"].to_numpy()
+        u = tr["speed_ratio"].to_numpy()
         assert np.all((u >= -1e-9) & (u <= top + 1e-9))
         assert np.allclose(np.round(u / lam) * lam, u)
         assert np.all(np.abs(np.diff(u)) <= lam + 1e-9)

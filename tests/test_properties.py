@@ -113,7 +113,7 @@ def check_invariants(result: RunResult, scenario: Scenario) -> None:
         assert (arrival > start).all(), "a passenger arrived before the virtual bus passed"
 
     onboard = _grid(traj, "onboard", n_buses, duration)
-    speed = _grid(traj, "speed_level", n_buses, duration)
+    speed = _grid(traj, "speed_ratio", n_buses, duration)
     speed_mps = _grid(traj, "speed_mps", n_buses, duration)
     position = _grid(traj, "position_m", n_buses, duration)
     loop_pos = _grid(traj, "loop_position_m", n_buses, duration)

@@ -373,7 +373,7 @@ def _service(dirs: list[Path], stop: int) -> dict[str, float]:
         mv = traj[traj["stop"].isna()]
         theta = [0.0, 600.0, 1200.0, 1800.0]
         seg = np.searchsorted(theta, mv["loop_position_m"].to_numpy(), side="right") - 1
-        u = mv["speed_level"].to_numpy()[seg == stop]
+        u = mv["speed_ratio"].to_numpy()[seg == stop]
         moving += u.size
         inside += int(np.count_nonzero((u >= 1.0) & (u <= 1.5)))
     dev_a = np.array(dev)

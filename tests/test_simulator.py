@@ -100,8 +100,8 @@ def test_two_policies_on_one_seed_see_the_same_passengers(name):
     factors = []
     for result in (baseline, other):
         traj = result.tables["trajectory"]
-        moving = traj[traj["speed_level"] > 0]
-        factors.append((moving["speed_mps"] / moving["speed_level"]).groupby([moving["bus"], moving["trip"]]).first())
+        moving = traj[traj["speed_ratio"] > 0]
+        factors.append((moving["speed_mps"] / moving["speed_ratio"]).groupby([moving["bus"], moving["trip"]]).first())
     common = factors[0].index.intersection(factors[1].index)
     assert len(common) >= scenario.timetable.buses
     np.testing.assert_allclose(factors[0][common], factors[1][common], rtol=1e-12)
@@ -148,7 +148,7 @@ def test_the_tables(bellaire):
     result = simulate(TimetablePolicy(), BuiltinPlant(scenario), seed=2, duration_s=600, record_timing=False)
     traj, pax = result.tables["trajectory"], result.tables["passengers"]
     stops, deps = result.tables["stops"], result.tables["departures"]
-    assert list(traj.columns) == ["t_s", "bus", "trip", "position_m", "loop_position_m", "speed_level", "speed_mps",
+    assert list(traj.columns) == ["t_s", "bus", "trip", "position_m", "loop_position_m", "speed_ratio", "speed_mps",
                                   "desired_position_m", "stop", "onboard", "decision_ms"]
     # one row per bus per second once it is in service (buses enter every 146 s)
     assert len(traj) == sum(600 - start for start in (0, 146, 292, 439))
@@ -190,7 +190,7 @@ def test_the_summary_agrees_with_the_tables(bellaire):
     assert bus["departures_before_schedule"] == 0
     assert bus["departure_deviation_s"]["max"] == 0  # the baseline keeps bellaire's timetable to the second
     traj = result.tables["trajectory"]
-    assert bus["moving_s"] == int((traj["speed_level"] > 0).sum())
+    assert bus["moving_s"] == int((traj["speed_ratio"] > 0).sum())
     assert summary["decisions"]["count"] == 3600 and summary["decisions"]["max_ms"] == 0.0
     for stop in summary["stops"]:
         mine = pax[(pax["stop"] == stop["stop"]) & pax["board_s"].notna()]

@@ -83,9 +83,9 @@ def test_segment_speeds_on_an_empty_street_reproduce_the_builtin_plant() -> None
     assert b.index.equals(s.index) and len(b) >= 5
     assert (s["arrival_s"] - b["arrival_s"]).abs().max() <= 2
     table = plant.speeds()
-    moving = table[(table["mode"] == "move") & (table["speed_level"] > 0)]
+    moving = table[(table["mode"] == "move") & (table["speed_ratio"] > 0)]
     assert np.allclose(moving["achieved_speed_mps"], moving["commanded_speed_mps"], atol=1e-3)
-    per_level = (moving["commanded_speed_mps"] / moving["speed_level"]).round(9)
+    per_level = (moving["commanded_speed_mps"] / moving["speed_ratio"]).round(9)
     assert set(per_level) == set(speeds)  # every segment at its own speed, relative factor 1
     assert np.allclose(table["traffic_factor_mps"], sc.traffic.factor_mps)
 

@@ -523,7 +523,7 @@ class AdvisoryService:
             action = "stop" if options == (0,) else "drive"
         else:
             action = "none"
-        speed_level = level * model.lam if bus.mode == MOVE or level else 0.0
+        speed_ratio = level * model.lam if bus.mode == MOVE or level else 0.0
         leg_next = tr.leg + 1 if (bus.mode == DWELL and level == 1) else tr.leg
         ord_next, stop_next = est.ordinal_stop(leg_next, MOVE)
         sched = model.timetable.scheduled(h, ord_next + (1 if stop_next == 0 else 0), stop_next)
@@ -532,14 +532,14 @@ class AdvisoryService:
         return {
             "vehicle_id": tr.vehicle_id, "route": route.name, "bus": h, "trip_id": tr.trip_id,
             "t_s": t_s, "computed_at": now,
-            "action": action, "level": level, "speed_level": speed_level, "speed_mps": speed_level * c,
+            "action": action, "level": level, "speed_ratio": speed_ratio, "speed_mps": speed_ratio * c,
             "next_stop": stop_next, "next_stop_name": route.scenario.route.stops[stop_next].name,
             "expected_arrival_s": eta, "scheduled_arrival_s": sched[0] if sched else None,
             "state": {
                 "report_t_s": tr.t_s, "report_timestamp": tr.timestamp_s, "source": tr.source,
                 "position_m": bus.position_m, "loop_position_m": bus.position_m % model.loop_m,
                 "at_stop": bus.mode == DWELL, "stop": bus.stop if bus.mode == DWELL else None,
-                "speed_level_reported": tr.level * model.lam, "onboard": bus.onboard,
+                "speed_ratio_reported": tr.level * model.lam, "onboard": bus.onboard,
                 "schedule_deviation_s": est.deviation_s(tr, t_s, bus.position_m),
                 "gps_offset_m": tr.offset_m,
             },

@@ -181,7 +181,7 @@ class RemotePolicy(WrappedPolicy):
             self.log.rows.append({
                 "t_s": t, "bus": bus.index, "report_age_s": t - st["report_t_s"],
                 "position_error_m": st["position_m"] - bus.position_m,
-                "level_error": st["speed_level_reported"] / model.lam - (bus.level if bus.mode == MOVE else 0),
+                "level_error": st["speed_ratio_reported"] / model.lam - (bus.level if bus.mode == MOVE else 0),
                 "at_stop_true": bus.mode == DWELL, "at_stop_estimated": bool(st["at_stop"]),
                 "onboard_error": st["onboard"] - bus.onboard,
                 "arrival_deviation_error_s": (st["schedule_deviation_s"] - true_dev

@@ -47,7 +47,7 @@ class AdviceState(BaseModel):
     loop_position_m: float
     at_stop: bool
     stop: int | None
-    speed_level_reported: float
+    speed_ratio_reported: float
     onboard: int
     schedule_deviation_s: float
     gps_offset_m: float
@@ -64,7 +64,7 @@ class Advice(BaseModel):
     computed_at: float
     action: Literal["drive", "stop", "hold", "release", "none"]
     level: int
-    speed_level: float
+    speed_ratio: float
     speed_mps: float
     next_stop: int
     next_stop_name: str

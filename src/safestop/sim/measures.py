@@ -97,8 +97,8 @@ def bus_measures(model: PlantModel, tables: dict[str, pd.DataFrame]) -> list[dic
         # Moving seconds are those with a speed: a row is the state at the start of its second with
         # the level applied during it, so the second a bus stops in a zone has no stop yet but speed
         # 0, and the second it departs still has its stop but speed lam.
-        levels = tr["speed_level"].to_numpy()
-        u = levels[levels > 0]
+        ratios = tr["speed_ratio"].to_numpy()
+        u = ratios[ratios > 0]
         inside = (u >= model.ud_min - 1e-9) & (u <= model.ud_max + 1e-9)
         changes = int(np.count_nonzero(np.diff(u))) if len(u) > 1 else 0
         out.append({

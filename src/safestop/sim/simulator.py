@@ -25,7 +25,7 @@ __all__ = ["BuiltinPlant", "Plant", "simulate"]
 
 # The trajectory's columns and their types, in table order (loop_position_m is derived at the end).
 _TRAJECTORY: dict[str, type] = {
-    "t_s": np.int64, "bus": np.int64, "trip": np.int64, "position_m": np.float64, "speed_level": np.float64,
+    "t_s": np.int64, "bus": np.int64, "trip": np.int64, "position_m": np.float64, "speed_ratio": np.float64,
     "speed_mps": np.float64, "desired_position_m": np.float64, "stop": np.int64, "onboard": np.int64,
     "decision_ms": np.float64,
 }
@@ -91,7 +91,7 @@ class _Recorder:
         t = state.t_s
         model = self.model
         self.waiting[t] = state.queues
-        t_col, bus_col, trip_col, position, speed_level, speed_mps, desired, stop, onboard, ms = (
+        t_col, bus_col, trip_col, position, speed_ratio, speed_mps, desired, stop, onboard, ms = (
             self.traj[name] for name in _TRAJECTORY)
         for bus, level in zip(state.buses, levels, strict=True):
             if bus.mode == GARAGE:
@@ -102,7 +102,7 @@ class _Recorder:
             trip_col.append(-1 if trip is None else trip)
             position.append(bus.position_m)
             u = level * model.lam if bus.mode == MOVE or level else 0.0
-            speed_level.append(u)
+            speed_ratio.append(u)
             # a departing bus moves onto the next segment, at that segment's speed (a call only then)
             speed_mps.append(u * model.segment_mps(bus, bus.stop) if u and bus.mode == DWELL else u * bus.traffic_mps)
             desired.append(model.desired_position(bus.index, t))

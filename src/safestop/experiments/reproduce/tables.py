@@ -81,7 +81,7 @@ def digest_run(result: RunResult, *, variant: str, label: str, horizon_s: int | 
                   .groupby("t_s", sort=True).agg(decision_ms=("decision_ms", "first"), moving=("moving", "any")))
     moving = traj[traj["stop"].isna()]
     segment = np.searchsorted(np.asarray(model.theta), moving["loop_position_m"].to_numpy(), side="right") - 1
-    u = moving["speed_level"].to_numpy()
+    u = moving["speed_ratio"].to_numpy()
     inside = (u >= model.ud_min - _EPS) & (u <= model.ud_max + _EPS)
     return RunDigest(
         variant=variant, label=label, horizon_s=horizon_s, seed=result.seed, folder=folder, elapsed_s=elapsed_s,

@@ -150,7 +150,7 @@ class SumoPlant:
         self._present: set[str] = set()
         self._stop_set = [False] * model.n_buses
         self._rows = {k: [] for k in (
-            "t_s", "bus", "mode", "speed_level", "commanded_speed_mps", "achieved_speed_mps", "sumo_speed_mps",
+            "t_s", "bus", "mode", "speed_ratio", "commanded_speed_mps", "achieved_speed_mps", "sumo_speed_mps",
             "traffic_factor_mps", "in_sumo", "edge", "lane", "lane_position_m", "sumo_stopped",
         )}
         state = initial_state(model, self._exo)
@@ -321,7 +321,7 @@ class SumoPlant:
         rows["t_s"].append(t)
         rows["bus"].append(bus)
         rows["mode"].append(("garage", "dwell", "move")[mode])
-        rows["speed_level"].append(level * self.model.lam)
+        rows["speed_ratio"].append(level * self.model.lam)
         rows["commanded_speed_mps"].append(commanded)
         rows["achieved_speed_mps"].append(achieved)
         rows["traffic_factor_mps"].append(self._est[bus].value)
