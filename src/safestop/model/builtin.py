@@ -42,39 +42,36 @@ def _bellaire() -> dict[str, object]:
     }
 
 
+def _variant(base: dict[str, object], name: str, description: str, **sections: object) -> dict[str, object]:
+    """The scenario data ``base`` under another ``name`` and ``description``, with ``sections`` replaced."""
+    return {**base, "name": name, "description": description, **sections}
+
+
 def _bellaire_4bus() -> dict[str, object]:
-    data = _bellaire()
-    data["name"] = "bellaire-4bus"
-    data["description"] = "The paper's loop with 4 buses, headway a quarter of the round trip."
-    data["timetable"] = {"nominal_speed_mps": 5.0, "buses": 4, "service_span_s": 3600}
-    return data
+    return _variant(_bellaire(), "bellaire-4bus", "The paper's loop with 4 buses, headway a quarter of the round trip.",
+                    timetable={"nominal_speed_mps": 5.0, "buses": 4, "service_span_s": 3600})
 
 
 def _bellaire_peak() -> dict[str, object]:
-    data = _bellaire_4bus()
-    data["name"] = "bellaire-peak"
-    data["description"] = (
+    return _variant(
+        _bellaire_4bus(), "bellaire-peak",
         "4 buses through a peak hour: demand doubles from 20 to 50 min, traffic factor drawn per "
-        "trip from a lognormal (cv 0.25)."
-    )
-    data["traffic"] = {"factor_mps": 5.0, "distribution": "lognormal", "cv": 0.25, "min_mps": 2.0}
-    data["demand"] = {"kind": "discrete", "period_s": 60, "values": [1, 2, 3, 4, 5],
-                      "cdf": [0.14, 0.81, 0.97, 0.99, 1.0], "profile": [[0, 1.0], [1200, 2.0], [3000, 1.0]]}
-    data["timetable"] = {"nominal_speed_mps": 5.0, "buses": 4, "service_span_s": 5400}
-    return data
+        "trip from a lognormal (cv 0.25).",
+        traffic={"factor_mps": 5.0, "distribution": "lognormal", "cv": 0.25, "min_mps": 2.0},
+        demand={"kind": "discrete", "period_s": 60, "values": [1, 2, 3, 4, 5],
+                "cdf": [0.14, 0.81, 0.97, 0.99, 1.0], "profile": [[0, 1.0], [1200, 2.0], [3000, 1.0]]},
+        timetable={"nominal_speed_mps": 5.0, "buses": 4, "service_span_s": 5400})
+
+
+# bellaire-od's riders: rows the boarding stop, columns the alighting stop (0 the depot, the end of the
+# trip), each row a count
+_OD_TABLE = ((1.0, 3.0, 4.0, 2.0), (3.0, 0.0, 4.0, 3.0), (6.0, 0.0, 0.0, 4.0), (1.0, 0.0, 0.0, 0.0))
 
 
 def _bellaire_od() -> dict[str, object]:
-    data = _bellaire()
-    data["name"] = "bellaire-od"
-    data["description"] = (
-        "The paper's loop with origin-destination alighting: a rider's destination drawn as it boards "
-        "from an illustrative table (not a survey), most riders from the depot bound for stops 1 and 2."
-    )
-    # rows: boarding stop; columns: alighting stop, 0 the depot (the end of the trip); each row a count
-    data["alighting"] = {"od": [[1.0, 3.0, 4.0, 2.0], [3.0, 0.0, 4.0, 3.0], [6.0, 0.0, 0.0, 4.0],
-                                [1.0, 0.0, 0.0, 0.0]]}
-    return data
+    return _variant(_bellaire(), "bellaire-od", "The paper's loop with origin-destination alighting: a rider's "
+                    "destination drawn as it boards from an illustrative table (not a survey), most riders from "
+                    "the depot bound for stops 1 and 2.", alighting={"od": [list(row) for row in _OD_TABLE]})
 
 
 # The testbed's boarding time N(2 s, 0.5 s) rounded to the second, the tails folded into 1 s and 3 s so
