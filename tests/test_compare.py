@@ -236,6 +236,28 @@ def test_a_failed_run_leaves_no_output(tmp_path: Path, monkeypatch: pytest.Monke
     assert [p.name for p in tmp_path.iterdir()] == ["out"] and len(result.records) == 2
 
 
+def test_a_resume_store_held_by_another_process_is_refused_until_it_ends(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from safestop.experiments.resume import ResumeStore
+
+    out = tmp_path / "out"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from pathlib import Path; from safestop.experiments.resume import "
+         "ResumeStore; s = ResumeStore(Path(sys.argv[1]), 'comparison'); s.open(); print('held', flush=True); "
+         "sys.stdin.read()", str(out)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout is not None and holder.stdout.readline() == "held\n"
+        with pytest.raises(ConfigError, match=f"{re.escape(str(out))} is being written by another running comparison"):
+            ResumeStore(out, "comparison").open()
+    finally:
+        holder.communicate("", timeout=30)
+    store = ResumeStore(out, "comparison")  # the holder has ended, and its lock with it
+    store.open()
+    store.close()
+
+
 def test_run_missing_runs_only_what_the_store_lacks_in_the_order_asked(tmp_path: Path) -> None:
     from safestop.experiments.resume import ResumeStore, partial_folder, run_missing, save_run
 

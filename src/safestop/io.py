@@ -25,6 +25,7 @@ files get the user's usual permissions (the umask), not the 700/600 of :mod:`tem
 from __future__ import annotations
 
 import errno
+import fcntl
 import hashlib
 import json
 import os
@@ -34,7 +35,7 @@ import tempfile
 from collections.abc import Callable, Collection, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import IO, Any, TypeVar
 
 from safestop.errors import ConfigError
 
@@ -58,9 +59,36 @@ __all__ = [
     "read_input_file",
     "read_marker",
     "remove_stale_temporaries",
+    "lock_folder",
 ]
 
 MARKER = ".safestop-output.json"
+
+_BUSY = {errno.EACCES, errno.EAGAIN, errno.EWOULDBLOCK}
+
+
+def lock_folder(folder: Path, primitive: Callable[[IO[str], int], object], *, unwritable: str, busy: str,
+                dirs: Collection[Path] = ()) -> IO[str]:
+    """``folder/.lock``, made with ``folder`` and ``dirs`` and locked by ``primitive`` without waiting.
+
+    The caller holds the open file until it is done with the folder. ``primitive`` is ``fcntl.lockf``
+    (a POSIX record lock, which forked workers do not inherit, so it ends with the process that took
+    it) or ``fcntl.flock`` (a lock of the open file, which forked workers share). A
+    :class:`ConfigError` of field ``out``: ``busy`` where another process holds the lock,
+    ``unwritable`` and the system's reason where the folder, the file or the lock cannot be made.
+    """
+    try:
+        for path in (folder, *dirs):
+            path.mkdir(parents=True, exist_ok=True)
+        lock = open(folder / ".lock", "a+", encoding="utf-8")  # noqa: SIM115 - the caller holds it open
+    except OSError as exc:
+        raise ConfigError(f"{unwritable}: {exc.strerror}", field="out") from None
+    try:
+        primitive(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as exc:
+        lock.close()
+        raise ConfigError(busy if exc.errno in _BUSY else f"{unwritable}: {exc.strerror}", field="out") from None
+    return lock
 
 # Outputs written before the marker existed, recognised by the files only that command writes.
 _LEGACY = {

@@ -32,8 +32,8 @@ from importlib.metadata import version
 from pathlib import Path
 from typing import IO, Any, TypeVar
 
-from safestop.errors import ConfigError
 from safestop.experiments.runner import ProgressHook, file_checksums, verify_checksums
+from safestop.io import lock_folder
 
 __all__ = ["RESUME_SUFFIX", "ResumeStore", "partial_folder", "resume_folder", "resumed_line", "run_key", "run_missing",
            "save_run"]
@@ -71,19 +71,10 @@ class ResumeStore:
 
     def open(self) -> None:
         """Take the store for this process and remove what killed workers left half-written."""
-        try:
-            self.root.mkdir(parents=True, exist_ok=True)
-            lock = open(self.root / ".lock", "a+", encoding="utf-8")  # noqa: SIM115 - held until close()
-        except OSError as exc:
-            raise ConfigError(f": cannot write beside {self.out}: {exc.strerror}", field="out") from None
-        try:
-            # A POSIX record lock, not flock(): forked workers do not inherit it, so it ends with this
-            # process even if a worker outlives it for a moment.
-            fcntl.lockf(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            lock.close()
-            raise ConfigError(f": {self.out} is being written by another running {self.kind}", field="out") from None
-        self._lock = lock
+        # A POSIX record lock, not flock(): forked workers do not inherit it, so it ends with this
+        # process even if a worker outlives it for a moment.
+        self._lock = lock_folder(self.root, fcntl.lockf, unwritable=f": cannot write beside {self.out}",
+                                 busy=f": {self.out} is being written by another running {self.kind}")
         for leftover in self.root.glob(".*"):
             if leftover.name != ".lock":
                 shutil.rmtree(leftover, ignore_errors=True)

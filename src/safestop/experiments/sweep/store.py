@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from safestop.errors import ConfigError
-from safestop.io import atomic_write_text, claim_folder, dumps_json, make_public
+from safestop.io import atomic_write_text, claim_folder, dumps_json, lock_folder, make_public
 
 __all__ = ["ResultStore"]
 
@@ -61,18 +61,9 @@ class ResultStore:
                          own=_OWN)
         elif self.root.exists() and not self.root.is_dir():
             raise ConfigError("exists and is not a folder", field="out")
-        try:
-            self.runs_dir.mkdir(parents=True, exist_ok=True)
-            self.failed_dir.mkdir(exist_ok=True)
-            lock = open(self.root / ".lock", "a+", encoding="utf-8")  # noqa: SIM115 - held until close()
-        except OSError as exc:
-            raise ConfigError(f"cannot write {self.root}: {exc.strerror}", field="out") from None
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            lock.close()
-            raise ConfigError(f"{self.root} is in use by another running sweep", field="out") from None
-        self._lock = lock
+        self._lock = lock_folder(self.root, fcntl.flock, unwritable=f"cannot write {self.root}",
+                                 busy=f"{self.root} is in use by another running sweep",
+                                 dirs=(self.runs_dir, self.failed_dir))
         for leftover in self.runs_dir.glob(f".*{_TMP_SUFFIX}"):
             shutil.rmtree(leftover, ignore_errors=True)
         for leftover in self.root.glob(f".*{_TMP_SUFFIX}"):
