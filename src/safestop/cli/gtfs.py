@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.console import Console
 
+from safestop.cli.flags import worded_with
 from safestop.console import print_table
-from safestop.errors import ConfigError, FieldError
+from safestop.errors import ConfigError
 
 __all__ = ["gtfs_app"]
 
@@ -176,13 +176,9 @@ FLAGS = {"pattern": "--pattern", "route": "--route", "date": "--date", "start": 
          "zone_half_width_m": "--zone-half-width", "out": "--out", "all": "--all"}
 
 
-@contextmanager
-def _flags() -> Iterator[None]:
+def _flags() -> AbstractContextManager[None]:
     """Word the library's field errors with the flag that sets the field."""
-    try:
-        yield
-    except FieldError as exc:
-        raise ConfigError(exc.worded(FLAGS)) from None
+    return worded_with(FLAGS)
 
 
 def _iso(day: str) -> str:

@@ -13,13 +13,13 @@ import json
 import math
 import socket
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from safestop.errors import ConfigError, FieldError
+from safestop.cli.flags import worded_with
+from safestop.errors import ConfigError
 from safestop.model.rules import MAX_HORIZON_S
 
 __all__ = ["replay_command", "serve_command"]
@@ -33,13 +33,9 @@ SERVE_FLAGS = {
 """The field a library error of the service names, and the flag that sets it."""
 
 
-@contextlib.contextmanager
-def _flags() -> Iterator[None]:
+def _flags() -> contextlib.AbstractContextManager[None]:
     """A library error naming a field, worded with the flag that sets it."""
-    try:
-        yield
-    except FieldError as exc:
-        raise ConfigError(exc.worded(SERVE_FLAGS)) from None
+    return worded_with(SERVE_FLAGS)
 
 
 def _echo(text: str) -> None:
