@@ -4,12 +4,12 @@ A policy declares its parameters as a frozen dataclass named ``Params`` on its c
 parameter, with :func:`param` giving the default, the help and the bounds; the annotation is the
 type::
 
-    class SelfCoordinatingPolicy(HoldingPolicy):
-        name = "self-coordinating"
+    class MyPolicy(Policy):
+        name = "my-policy"
 
         @dataclass(frozen=True)
-        class Params(HoldingPolicy.Params):
-            gain: float = param(0.3, "share of the backward headway held", low=0.0, high=1.0, high_open=True)
+        class Params(PolicyParams):
+            gain: float = param(0.5, "share of the error the policy corrects", low=0.0, high=1.0)
 
         params: Params
 
