@@ -4,39 +4,17 @@ from __future__ import annotations
 
 import dataclasses
 from abc import ABC, abstractmethod
-from collections.abc import Callable
 from typing import Any, ClassVar, Literal
 
 from safestop.errors import FieldError
-from safestop.model.plant import MOVE, BusState, PlantModel, PlantState
+from safestop.model.plant import PlantModel, PlantState
 from safestop.model.scenario import Scenario
 from safestop.policies.params import PolicyParams, check_params, policy_error
 
-__all__ = ["OperatingMode", "Policy", "choose_levels"]
+__all__ = ["OperatingMode", "Policy"]
 
 OperatingMode = Literal["schedule", "headway"]
 """How the plant dispatches buses from street stops (``operations.mode``)."""
-
-
-def choose_levels(model: PlantModel, state: PlantState,
-                  moving: Callable[[PlantState, BusState, tuple[int, ...]], int],
-                  release: Callable[[PlantState, BusState], bool]) -> list[int]:
-    """One level per bus, the rules' own where they leave one, else the policy's two choices.
-
-    Between stops the level is ``moving(state, bus, options)``; at a stop 1 (depart) where
-    ``release(state, bus)``, else 0 (stay). A bus in the garage has one option (0), so ``moving``
-    sees only moving buses and ``release`` only dwelling ones.
-    """
-    out: list[int] = []
-    for bus in state.buses:
-        options = model.feasible_levels(state, bus)
-        if len(options) == 1:
-            out.append(options[0])
-        elif bus.mode == MOVE:
-            out.append(moving(state, bus, options))
-        else:
-            out.append(1 if release(state, bus) else 0)
-    return out
 
 
 class Policy(ABC):

@@ -38,10 +38,10 @@ from abc import abstractmethod
 from dataclasses import dataclass
 from typing import Any, Literal, SupportsIndex
 
-from safestop.model.plant import DWELL, GARAGE, BusState, PlantModel, PlantState
+from safestop.model.plant import DWELL, GARAGE, MOVE, BusState, PlantModel, PlantState
 from safestop.model.scenario import Scenario
 from safestop.model.startup import virtual_bus_s
-from safestop.policies.base import OperatingMode, Policy, choose_levels
+from safestop.policies.base import OperatingMode, Policy
 from safestop.policies.params import PolicyParams, param, policy_error
 
 __all__ = [
@@ -172,11 +172,17 @@ class NoControlPolicy(Policy):
         self._cruise_index = round(steps)
 
     def decide(self, state: PlantState) -> list[int]:
-        return choose_levels(self.model, state, self._cruise, self._release)
-
-    def _cruise(self, state: PlantState, bus: BusState, options: tuple[int, ...]) -> int:
-        """The feasible level nearest the cruise level (the lower of two equally near)."""
-        return min(options, key=lambda i: (abs(i - self._cruise_index), i))
+        model = self.model
+        out: list[int] = []
+        for bus in state.buses:
+            options = model.feasible_levels(state, bus)
+            if len(options) == 1:
+                out.append(options[0])
+            elif bus.mode == MOVE:
+                out.append(min(options, key=lambda i: (abs(i - self._cruise_index), i)))
+            else:
+                out.append(1 if self._release(state, bus) else 0)
+        return out
 
     def _release(self, state: PlantState, bus: BusState) -> bool:
         """Whether a dwelling bus the rules let go should go now."""
