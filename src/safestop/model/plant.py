@@ -131,12 +131,16 @@ class PlantState:
 class PlantModel:
     """The constants of a scenario in the form the rules use them, and the rules' queries.
 
-    Some attributes keep the paper's symbols (SPEC.md, docs/model.md), so that the rules read as
-    its equations; what each one holds:
+    Some attributes keep the paper's symbols (SPEC.md, docs/model.md), so that the rules and the
+    controllers that mirror them (``control/``) read as its equations. The public ones, the
+    surface the other layers read, and what each holds:
 
+    * ``scenario``, ``timetable``: what the model was made of (the timetable built from the
+      scenario unless given); ``n_stops`` (``M + 1``: the depot is stop 0), ``n_buses``.
     * ``theta[m]``: the position of stop ``m`` on the loop (m; stop 0 the depot at 0 m), and
       ``delta`` the half width of a stop's zone (m): a bus is in stop ``m``'s zone when
       ``theta[m] - delta <= P < theta[m] + delta``, ``P`` modulo ``loop_m`` (the loop's length ``L``).
+      ``segment_speeds``: each segment's traffic speed ``c_s`` (m/s), or None for one speed.
     * ``lam``: the step ``lam`` between speed levels. A *level* is an index ``i`` (0 stopped,
       1 .. ``n_levels`` moving); its *speed level* is ``u = i * lam`` (no unit), and a bus at it moves
       ``u * c`` metres a second, ``c`` its ``traffic_mps`` (m/s at ``u = 1``). ``U = n_levels * lam``.
@@ -145,7 +149,17 @@ class PlantModel:
     * ``a1``, ``a2``, ``a3``: J's weights: on the riders waiting at the stops (``N_k(m)``), on the lag
       behind the desired position (``pd - P``) and on the speed term.
     * ``capacity`` (``B``), ``board_rate`` and ``alight_rate`` (the doors' ``l``, riders a second),
-      ``period`` (the arrival batches' period, s): the doors and the demand.
+      ``board_time`` (the distribution of one rider's boarding time ``s``, or None under the rate rule)
+      and ``board_hazard[e]`` (``P(s = e | s >= e)``, which the exact programs branch on): the doors.
+    * ``period`` (the arrival batches' period, s), ``arrivals_start_s`` (per stop the last second
+      without arrivals at start-up, or None), ``od`` (an origin-destination table is given) and
+      ``destinations`` (each stop's destination draw with one, else None): the demand.
+    * ``schedule_mode`` (``operations.mode = "schedule"``), ``extra_dwell`` (``extra_dwell_s``),
+      ``max_hold`` (``max_hold_s``), ``max_late_dwell`` (``max_late_dwell_s``): the departure rule's
+      settings, and ``service_start[h]`` the second bus ``h`` enters service (None: it never does).
+
+    The traffic factor, the links' noise and the doors closing when ready are read by the rules in
+    this module only (private attributes).
     """
 
     def __init__(self, scenario: Scenario, timetable: Timetable | None = None) -> None:
@@ -160,9 +174,9 @@ class PlantModel:
         self.lam = scenario.speed.level_step
         speeds = route.segment_speeds_mps
         self.segment_speeds: tuple[float, ...] | None = tuple(speeds) if speeds is not None else None
-        self.factor_mps = scenario.traffic.factor_mps
-        self.link_noise = scenario.traffic.link_time_cv > 0
-        self.link_min_mps = scenario.traffic.min_mps
+        self._factor_mps = scenario.traffic.factor_mps
+        self._link_noise = scenario.traffic.link_time_cv > 0
+        self._link_min_mps = scenario.traffic.min_mps
         self.n_levels = scenario.speed.n_levels
         self.ud_min = 1.0
         self.ud_max = scenario.speed.max_level - self.lam
@@ -181,7 +195,7 @@ class PlantModel:
         self.extra_dwell = scenario.operations.extra_dwell_s
         self.max_hold = scenario.operations.max_hold_s
         # a bus boards nobody more at a street stop once ready there (headway mode only)
-        self.close_doors = scenario.operations.close_doors_when_ready and scenario.operations.mode == "headway"
+        self._close_doors = scenario.operations.close_doors_when_ready and scenario.operations.mode == "headway"
         self.max_late_dwell = scenario.operations.max_late_dwell_s
         self.period = scenario.demand.period_s
         self.a1, self.a2, self.a3 = scenario.cost.a1, scenario.cost.a2, scenario.cost.a3
@@ -266,7 +280,7 @@ class PlantModel:
         top = self.scenario.max_traffic_mps
         if self.segment_speeds is None:
             return top
-        return self.segment_speeds[segment] * top / self.factor_mps
+        return self.segment_speeds[segment] * top / self._factor_mps
 
     def segment_mps(self, bus: BusState, segment: int) -> float:
         """The bus's metres a second at level 1 on ``segment`` (stop ``segment`` to the next).
@@ -277,7 +291,7 @@ class PlantModel:
         speeds = self.segment_speeds
         if speeds is None:
             return bus.traffic_mps
-        return rules.segment_mps(speeds[segment], bus.traffic_draw_mps, self.factor_mps)
+        return rules.segment_mps(speeds[segment], bus.traffic_draw_mps, self._factor_mps)
 
     def braking_ok(self, level: int, distance_m: float, traffic_mps: float) -> bool:
         """Whether a bus choosing ``level`` now can still brake, one step a second, to enter at lam."""
@@ -377,7 +391,7 @@ def advance(
     if len(dwellers) > 1:
         dwellers.sort(key=lambda b: (b.arrival_s, b.index))
     for bus in dwellers:
-        if model.close_doors and bus.stop != 0 and not bus.door_closed and rules.doors_done(
+        if model._close_doors and bus.stop != 0 and not bus.door_closed and rules.doors_done(
                 bus.to_alight, state.queues[bus.stop], bus.onboard, model.capacity):
             bus.door_closed = True  # ready at the start of this second: it boards nobody more here
         _serve(model, state, bus, exo, events)
@@ -390,11 +404,11 @@ def advance(
                 bus.onboard_to = rules.od_depart(bus.onboard_to, bus.to_alight, (bus.stop + 1) % model.n_stops)
             if model.segment_speeds is not None:  # onto the segment from this stop: its own step
                 bus.traffic_mps = rules.segment_mps(model.segment_speeds[bus.stop], bus.traffic_draw_mps,
-                                                    model.factor_mps)
-            if model.link_noise:  # per-link noise: this run's speed on the segment
+                                                    model._factor_mps)
+            if model._link_noise:  # per-link noise: this run's speed on the segment
                 base = bus.traffic_mps if model.segment_speeds is not None else bus.traffic_draw_mps
                 g = exo.link_time_factor(bus.index, bus.ordinal, bus.stop)
-                bus.traffic_mps = min(max(base / g, model.link_min_mps), model.link_max_mps(bus.stop))
+                bus.traffic_mps = min(max(base / g, model._link_min_mps), model.link_max_mps(bus.stop))
             bus.stop = (bus.stop + 1) % model.n_stops
             bus.board_credit = bus.alight_credit = 0.0
             bus.board_elapsed_s = 0

@@ -252,7 +252,7 @@ class SumoPlant:
         speeds = self.model.segment_speeds
         if speeds is None:
             return 1.0
-        return speeds[(bus.stop - 1) % self.model.n_stops] / self.model.factor_mps
+        return speeds[(bus.stop - 1) % self.model.n_stops] / self.model.scenario.traffic.factor_mps
 
     def _keep_brakeable(self, bus: BusState, scale: float = 1.0) -> None:
         """Cap the estimate so that slowing one level keeps the bus able to brake to lam in time.
