@@ -574,15 +574,34 @@ def test_an_agents_prepare_runs_before_the_episodes_and_is_not_a_decision(tmp_pa
     assert decisions["count"] == 60 and decisions["max_ms"] < 100, decisions
 
 
-def test_step_info_mask_keeps_only_the_mask_and_the_same_run():
-    full, lean = BusSpeedEnv("bellaire", duration_s=200), BusSpeedEnv("bellaire", duration_s=200, step_info="mask")
-    full.reset(seed=4)
-    lean.reset(seed=4)
+@pytest.mark.parametrize("reward", ["total", "bus"])
+def test_lean_step_infos_keep_only_what_they_name_and_the_same_run(reward):
+    def make(step_info):
+        return BusSpeedEnv("bellaire-4bus", bus=1, duration_s=200, reward=reward, step_info=step_info)
+
+    full, mask, none = make("full"), make("mask"), make("none")
+    for env in (full, mask, none):
+        env.reset(seed=4)
     for k in range(200):
-        _, reward_f, _, _, info_f = full.step(k % 3)
-        _, reward_l, _, _, info_l = lean.step(k % 3)
-        assert list(info_l) == ["action_mask"] and np.array_equal(info_f["action_mask"], info_l["action_mask"])
-        assert reward_f == reward_l
-    assert_same_tables(full.result(), lean.result())
-    with pytest.raises(ConfigError, match="`step_info` must be 'full' or 'mask'"):
-        BusSpeedEnv("bellaire", step_info="none")
+        obs_f, reward_f, term_f, trunc_f, info_f = full.step(k % 3)
+        obs_m, reward_m, term_m, trunc_m, info_m = mask.step(k % 3)
+        obs_n, reward_n, term_n, trunc_n, info_n = none.step(k % 3)
+        assert list(info_m) == ["action_mask"] and np.array_equal(info_f["action_mask"], info_m["action_mask"])
+        assert info_n == {}
+        if not (term_n or trunc_n):  # the mask of an "none" env is one action_masks() call away
+            assert np.array_equal(none.action_masks(), info_f["action_mask"].astype(bool))
+        assert reward_f == reward_m == reward_n and term_f == term_m == term_n and trunc_f == trunc_m == trunc_n
+        for key, value in obs_f.items():
+            assert np.array_equal(value, obs_m[key]) and np.array_equal(value, obs_n[key])
+    assert_same_tables(full.result(), mask.result())
+    assert_same_tables(full.result(), none.result())
+    with pytest.raises(ConfigError, match="`step_info` must be 'full', 'mask' or 'none'"):
+        BusSpeedEnv("bellaire", step_info="some")
+
+
+def test_an_unknown_setting_is_refused_as_python_refuses_an_unknown_keyword():
+    from safestop.envs.parallel import BusSpeedParallelEnv
+
+    for make in (BusSpeedEnv, BusSpeedParallelEnv):
+        with pytest.raises(TypeError, match="unexpected keyword argument 'bakend'"):
+            make("bellaire", bakend="builtin")

@@ -12,7 +12,7 @@ finished its last trip (nothing is left to decide). See docs/rl.md.
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any, Literal, Unpack
 
 import gymnasium as gym
 import numpy as np
@@ -20,19 +20,19 @@ from gymnasium.error import ResetNeeded
 from gymnasium.wrappers import FlattenObservation
 
 from safestop.envs._bridge import PlantView
-from safestop.envs.episode import Episode, EpisodeConfig, InfeasibleMode
+from safestop.envs.episode import Episode, EpisodeConfig, EpisodeSettings
 from safestop.envs.observation import action_mask, action_space, check_action, observation_space, observe
 from safestop.envs.render import check_render_mode
 from safestop.errors import FieldError
 from safestop.model.randomness import check_seed
 from safestop.model.scenario import Scenario
 from safestop.plants.builtin import Plant
-from safestop.policies import Policy
 from safestop.sim.results import RunResult
 
 __all__ = ["BusSpeedEnv", "EpisodeSeeds", "FastFlattenObservation", "episode_seed", "make_flat"]
 
 RewardKind = Literal["total", "bus"]
+StepInfo = Literal["full", "mask", "none"]
 
 
 def episode_seed(root: int, episode: int) -> int:
@@ -82,29 +82,22 @@ class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
         scenario: Scenario | str = "bellaire",
         *,
         bus: int = 0,
-        backend: str = "builtin",
-        traffic: str | None = None,
-        duration_s: int | None = None,
-        background: str | Policy = "baseline",
-        operating_mode: str | None = None,
-        infeasible_action: InfeasibleMode = "project",
         reward: RewardKind = "total",
-        record_timing: bool = False,
         plant_info: bool = False,
         render_mode: str | None = None,
-        step_info: Literal["full", "mask"] = "full",
+        step_info: StepInfo = "full",
+        **settings: Unpack[EpisodeSettings],
     ) -> None:
         self.render_mode = check_render_mode(render_mode)
-        self.config = EpisodeConfig(scenario, backend=backend, traffic=traffic, duration_s=duration_s,
-                                    background=background, operating_mode=operating_mode,
-                                    infeasible_action=infeasible_action, record_timing=record_timing)
+        self.config = EpisodeConfig(scenario, **settings)
         # The plant view is for agents that decide on the whole state (the DP, the holding rules,
         # PolicyAgent); off by default, so that a vector env's workers send back small infos.
         self.plant_info = bool(plant_info)
-        if step_info not in ("full", "mask"):
-            raise FieldError("step_info", f"must be 'full' or 'mask', got {step_info!r}")
-        # "mask": a step's info is the action mask alone; a vector env merges every info key of every
-        # env every step in the main process, which costs more than the step itself
+        if step_info not in ("full", "mask", "none"):
+            raise FieldError("step_info", f"must be 'full', 'mask' or 'none', got {step_info!r}")
+        # "mask": a step's info is the action mask alone; "none": an empty one (the mask stays one
+        # action_masks() call away). A vector env pickles every info through its pipes and merges
+        # every key of every env every step in the main process, which costs more than the step itself.
         self.step_info = step_info
         if reward not in ("total", "bus"):
             raise FieldError("reward", f"must be 'total' or 'bus', got {reward!r}")
@@ -146,15 +139,18 @@ class BusSpeedEnv(gym.Env[dict[str, Any], np.int64]):
         h = self.bus
         act = check_action(action)
         levels, applied, projected = ep.levels({h: act})
-        cost, (queue, position, speed) = ep.advance(levels)
+        full = self.step_info == "full"
+        # the terms of J only where the info reports them or the reward is the bus's own terms
+        queue, position, speed = ep.cost_terms(levels) if full or self.reward_kind == "bus" else (0.0, [], [])
+        cost = ep.advance(levels)
         reward = -cost if self.reward_kind == "total" else -(queue + position[h] + speed[h])
         terminated = ep.done(h)
         truncated = not terminated and ep.over
         self._finished = terminated or truncated
         state = ep.state
-        if self.step_info == "mask":
-            return (observe(self.model, state, h), float(reward), terminated, truncated,
-                    {"action_mask": action_mask(self.model, state, h)})
+        if not full:
+            lean = {"action_mask": action_mask(self.model, state, h)} if self.step_info == "mask" else {}
+            return observe(self.model, state, h), float(reward), terminated, truncated, lean
         info = {
             "t_s": ep.t_s,
             "bus": h,

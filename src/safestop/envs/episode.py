@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from typing import Any, Literal
+from typing import Any, Literal, TypedDict, Unpack
 
 from safestop.envs._bridge import Recording, bus_done, cost_terms, current_level, make_env_plant
 from safestop.envs.observation import level_for
@@ -22,7 +22,7 @@ from safestop.plants.builtin import Plant
 from safestop.policies import Policy, make_policy
 from safestop.sim.results import RunResult
 
-__all__ = ["Episode", "EpisodeConfig", "resolve_scenario"]
+__all__ = ["Episode", "EpisodeConfig", "EpisodeSettings", "resolve_scenario"]
 
 InfeasibleMode = Literal["project", "raise"]
 
@@ -41,21 +41,37 @@ def resolve_scenario(scenario: Scenario | str, operating_mode: str | None) -> Sc
     return Scenario.from_dict(data, source=sc.name)
 
 
-class EpisodeConfig:
-    """The settings shared by both environments, validated once."""
+class EpisodeSettings(TypedDict, total=False):
+    """The keyword settings every environment takes (declared once; defaults and checks: :class:`EpisodeConfig`).
 
-    def __init__(
-        self,
-        scenario: Scenario | str,
-        *,
-        backend: str = "builtin",
-        traffic: str | None = None,
-        duration_s: int | None = None,
-        background: str | Policy = "baseline",
-        operating_mode: str | None = None,
-        infeasible_action: InfeasibleMode = "project",
-        record_timing: bool = False,
-    ) -> None:
+    ``backend`` (``"builtin"``), ``traffic`` (``None``), ``duration_s`` (``None``: the scenario's
+    service span), ``background`` (``"baseline"``), ``operating_mode`` (``None``: the scenario's),
+    ``infeasible_action`` (``"project"``), ``record_timing`` (``False``).
+    """
+
+    backend: str
+    traffic: str | None
+    duration_s: int | None
+    background: str | Policy
+    operating_mode: str | None
+    infeasible_action: InfeasibleMode
+    record_timing: bool
+
+
+class EpisodeConfig:
+    """The settings shared by the environments, validated once."""
+
+    def __init__(self, scenario: Scenario | str, **settings: Unpack[EpisodeSettings]) -> None:
+        unknown = sorted(set(settings) - EpisodeSettings.__optional_keys__)
+        if unknown:  # what Python says of a keyword the signature lacks
+            raise TypeError(f"got an unexpected keyword argument {unknown[0]!r}")
+        backend = settings.get("backend", "builtin")
+        traffic = settings.get("traffic")
+        duration_s = settings.get("duration_s")
+        background = settings.get("background", "baseline")
+        operating_mode = settings.get("operating_mode")
+        infeasible_action = settings.get("infeasible_action", "project")
+        record_timing = settings.get("record_timing", False)
         self.scenario = resolve_scenario(scenario, operating_mode)
         duration = self.scenario.timetable.service_span_s if duration_s is None else duration_s
         if isinstance(duration, bool) or not isinstance(duration, int) or duration < 1:
@@ -124,18 +140,25 @@ class Episode:
             projected[h] = moved
         return levels, applied, projected
 
-    def advance(self, levels: list[int]) -> tuple[float, tuple[float, list[float], list[float]]]:
-        """Step the plant one second with ``levels``; return J and its terms (queue, per-bus position, speed)."""
+    def cost_terms(self, levels: list[int]) -> tuple[float, list[float], list[float]]:
+        """The terms of J that :meth:`advance` with ``levels`` will cost: queue, per-bus position, per-bus speed.
+
+        Asked before the step, and only where a reward or an info needs the terms: an env rewarded on
+        J alone with a lean step info does not compute them.
+        """
+        return cost_terms(self.model, self.state, levels)
+
+    def advance(self, levels: list[int]) -> float:
+        """Step the plant one second with ``levels``; return J."""
         state = self.state
         t = self.t_s
         ms = (self._clock() - self._ready_at) * 1e3 if self.config.record_timing else 0.0
-        terms = cost_terms(self.model, state, levels)
         self.recording.decision(state, levels, ms)
         self.state, cost, info = self.plant.step(levels)
         self.recording.outcome(t, cost, info.events, self.state)
         self.t_s = t + 1
         self._ready_at = self._clock()
-        return cost, terms
+        return cost
 
     def done(self, bus: int) -> bool:
         """Whether ``bus`` has no trip left (its agent's episode is over)."""

@@ -33,10 +33,10 @@ from safestop.envs.bus_env import EpisodeSeeds
 from safestop.envs.episode import Episode, EpisodeConfig
 from safestop.envs.render import check_render_mode
 from safestop.errors import ConfigError, FieldError
-from safestop.model.plant import DWELL, MOVE, PlantModel, PlantState
+from safestop.model.plant import DWELL, BusState, PlantModel, PlantState
 from safestop.model.scenario import Scenario
 from safestop.policies import Policy, make_policy
-from safestop.policies.holding import is_ready, predicted_arrival_s
+from safestop.policies.holding import NoControlPolicy, is_ready, predicted_arrival_s
 from safestop.sim.results import RunResult
 
 __all__ = ["FEATURES", "BusHoldingEnv", "BusHoldingParallelEnv", "HoldingRuleAgent"]
@@ -50,15 +50,15 @@ class _Holding:
     """The second-by-second run under holds: decisions due, releases, and the headway bookkeeping."""
 
     def __init__(self, config: EpisodeConfig, plant: Any, seed: int, cruise_level: float) -> None:
-        self.ep = Episode(config, plant, make_policy("no-control"), (), seed)
-        self.model: PlantModel = self.ep.model
-        model = self.model
+        model: PlantModel = plant.model
         steps = cruise_level / model.lam
         if abs(steps - round(steps)) > 1e-9 or not 1 <= round(steps) <= model.n_levels:
             top = model.n_levels * model.lam
             raise FieldError("cruise_level", f"must be a speed level from {model.lam:g} to {top:g} in steps of "
                                              f"{model.lam:g}, got {cruise_level}")
-        self.cruise = round(steps)
+        # every bus is driven by the no-control rule, whose release at a control stop waits for the hold
+        self.ep = Episode(config, plant, _HeldRelease(self, cruise_level), (), seed)
+        self.model = self.ep.model
         self.cruise_level = cruise_level
         self.control = set(range(1, model.n_stops))
         self._seen: dict[int, tuple[int, int, int]] = {}
@@ -116,19 +116,8 @@ class _Holding:
 
     def advance(self) -> float:
         """One second with the holds given: cruise between stops, release the ready buses whose hold is over."""
-        state, model = self.state, self.model
-        levels = []
-        for bus in state.buses:
-            options = model.feasible_levels(state, bus)
-            if len(options) == 1:
-                levels.append(options[0])
-            elif bus.mode == MOVE:
-                levels.append(min(options, key=lambda i: (abs(i - self.cruise), i)))
-            else:
-                go = is_ready(model, state, bus) and (
-                    bus.stop not in self.control or state.t_s >= self.release_at[bus.index] - 1e-9)
-                levels.append(1 if go else 0)
-        cost, _ = self.ep.advance(levels)
+        levels, _, _ = self.ep.levels({})
+        cost = self.ep.advance(levels)
         self.cost_since += cost
         return cost
 
@@ -167,6 +156,19 @@ class _Holding:
     def headway_variance(self) -> float:
         values = list(self.left_headway.values())
         return float(np.var(values)) if len(values) > 1 else 0.0
+
+
+class _HeldRelease(NoControlPolicy):
+    """No control, except that a ready bus leaves a control stop only once its hold is over."""
+
+    def __init__(self, run: _Holding, cruise_level: float) -> None:
+        super().__init__(cruise_level=cruise_level)
+        self._run = run
+
+    def _release(self, state: PlantState, bus: BusState) -> bool:
+        run = self._run
+        return super()._release(state, bus) and (
+            bus.stop not in run.control or state.t_s >= run.release_at[bus.index] - 1e-9)
 
 
 def _check_hold(action: object, cap: float, who: str = "action") -> float:

@@ -12,7 +12,7 @@ still given for one is ignored.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Unpack
 
 import numpy as np
 from gymnasium import spaces
@@ -22,7 +22,7 @@ from pettingzoo import ParallelEnv
 
 from safestop.envs._bridge import PlantView
 from safestop.envs.bus_env import EpisodeSeeds
-from safestop.envs.episode import Episode, EpisodeConfig, InfeasibleMode
+from safestop.envs.episode import Episode, EpisodeConfig, EpisodeSettings
 from safestop.envs.observation import (
     InvalidActionError,
     action_mask,
@@ -34,7 +34,6 @@ from safestop.envs.observation import (
 from safestop.envs.render import check_render_mode
 from safestop.model.randomness import check_seed
 from safestop.model.scenario import Scenario
-from safestop.policies import Policy
 from safestop.sim.results import RunResult
 
 __all__ = ["BusSpeedParallelEnv", "agent_name"]
@@ -54,21 +53,13 @@ class BusSpeedParallelEnv(ParallelEnv[str, dict[str, Any], int]):  # type: ignor
         self,
         scenario: Scenario | str = "bellaire-4bus",
         *,
-        backend: str = "builtin",
-        traffic: str | None = None,
-        duration_s: int | None = None,
-        operating_mode: str | None = None,
-        infeasible_action: InfeasibleMode = "project",
         shared_reward: bool = False,
-        record_timing: bool = False,
-        background: str | Policy = "baseline",
         plant_info: bool = False,
         render_mode: str | None = None,
+        **settings: Unpack[EpisodeSettings],
     ) -> None:
         self.render_mode = check_render_mode(render_mode)
-        self.config = EpisodeConfig(scenario, backend=backend, traffic=traffic, duration_s=duration_s,
-                                    background=background, operating_mode=operating_mode,
-                                    infeasible_action=infeasible_action, record_timing=record_timing)
+        self.config = EpisodeConfig(scenario, **settings)
         self.shared_reward = bool(shared_reward)
         self.plant_info = bool(plant_info)  # info["plant"] for agents that decide on the whole state
         self._plant = self.config.make_plant()
@@ -133,7 +124,8 @@ class BusSpeedParallelEnv(ParallelEnv[str, dict[str, Any], int]):  # type: ignor
         for h in range(self.model.n_buses):
             by_bus.setdefault(h, 1)
         levels, applied, projected = ep.levels(by_bus)
-        cost, (queue, position, speed) = ep.advance(levels)
+        queue, position, speed = ep.cost_terms(levels)
+        cost = ep.advance(levels)
         state = ep.state
         view = PlantView(self.model, state) if self.plant_info else None
         live = list(self.agents)
