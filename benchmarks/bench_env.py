@@ -8,9 +8,13 @@
     level drawn at random among the feasible ones (no observation, no recording, no reward), as the
     ratio of wall time per step.
 
-(c) vector envs: one ``BusSpeedEnv`` against Gymnasium's ``SyncVectorEnv`` and ``AsyncVectorEnv`` of
-    ``--vector-envs`` envs (default 2, one worker process each for the async one), in env-steps a
-    second (a vector step of n envs is n env-steps), the same random agent on each env.
+(c) vector envs: one env against Gymnasium's ``SyncVectorEnv`` and ``AsyncVectorEnv`` (default
+    options: shared memory, copies, next-step autoreset) of ``--vector-envs`` envs (default 2, one
+    worker process each for the async one), in env-steps a second (a vector step of n envs is n
+    env-steps), the same random agent on each env, on each of ``--vector-scenarios``: the ``Dict``
+    env with the full step info, the flat env with ``step_info="mask"`` and with ``"none"``, and an
+    env whose step does nothing (the vector's own cost per step, its floor). Every repeat runs every
+    case once (round robin), so the rows compared share the machine's load.
 
 Each figure is the median of ``--repeats`` runs of ``--episodes`` whole episodes (an hour each), per
 wall second and per CPU second of the process (``time.process_time``): on a shared, busy machine the
@@ -62,17 +66,46 @@ def parallel_steps_per_s(env: BusSpeedParallelEnv, episodes: int) -> tuple[float
     return steps / (time.perf_counter() - start), steps / (time.process_time() - cpu)
 
 
-def vector_steps_per_s(kind: str, n_envs: int, episodes: int, flat: bool = False,
-                       step_info: str = "full") -> tuple[float, float]:
-    """Env-steps a second of a vector of ``n_envs`` bellaire envs (``sync`` or ``async``), ``episodes`` hours each.
+class NullEnv(gymnasium.Env):
+    """An env whose step does nothing: a vector of them measures the vector's own cost per step (the floor)."""
 
-    The CPU figure counts this process only: the async workers' CPU time is in other processes.
+    def __init__(self, size: int) -> None:
+        self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (size,), np.float32)
+        self.action_space = gymnasium.spaces.Discrete(3)
+        self._obs = np.zeros(size, np.float32)
+        self._t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._t = 0
+        return self._obs.copy(), {}
+
+    def step(self, action):
+        self._t += 1
+        return self._obs.copy(), 0.0, False, self._t >= 3600, {}
+
+
+def vector_builder(scenario: str, obs: str, step_info: str):
+    """The env of one row: ``obs`` ``dict``, ``flat`` or ``null`` (a :class:`NullEnv` of the flat env's size)."""
+    if obs == "null":
+        size = int(make_flat(scenario=scenario).observation_space.shape[0])
+        return lambda: NullEnv(size)
+    if obs == "flat":
+        return lambda: make_flat(scenario=scenario, step_info=step_info)
+    return lambda: BusSpeedEnv(scenario, step_info=step_info)
+
+
+def vector_steps_per_s(kind: str, n_envs: int, episodes: int, build) -> tuple[float, float]:
+    """Env-steps a second of ``build()`` alone (``single``) or of a vector of ``n_envs`` (``sync``, ``async``).
+
+    A vector step of n envs is n env-steps. The CPU figure counts this process only: the async
+    workers' CPU time is in other processes.
     """
+    if kind == "single":
+        return env_steps_per_s(build(), episodes)
     from gymnasium.vector import AsyncVectorEnv, SyncVectorEnv
 
     cls = AsyncVectorEnv if kind == "async" else SyncVectorEnv
-    build = ((lambda: make_flat(scenario="bellaire", step_info=step_info)) if flat
-             else (lambda: BusSpeedEnv("bellaire", step_info=step_info)))
     vec = cls([build for _ in range(n_envs)])
     vec.reset(seed=0)
     vec.action_space.seed(0)
@@ -83,6 +116,17 @@ def vector_steps_per_s(kind: str, n_envs: int, episodes: int, flat: bool = False
     wall, used = time.perf_counter() - start, time.process_time() - cpu
     vec.close()
     return steps * n_envs / wall, steps * n_envs / max(used, 1e-9)
+
+
+def vector_cases(scenario: str, n: int) -> dict[str, tuple[str, object]]:
+    """Label -> (kind, env builder): single, sync and async for each observation and info, and the floor."""
+    cases = {}
+    for obs, info in (("dict", "full"), ("flat", "mask"), ("flat", "none"), ("null", "none")):
+        group = f"{scenario}, {obs}, step_info={info}" if obs != "null" else f"{scenario}, null env (floor)"
+        for kind in ("single", "sync", "async"):
+            label = f"{group}: {'single env' if kind == 'single' else f'{kind.capitalize()}VectorEnv x {n}'}"
+            cases[label] = (kind, vector_builder(scenario, obs, info))
+    return cases
 
 
 def bare_steps_per_s(name: str, episodes: int) -> tuple[float, float]:
@@ -110,6 +154,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--episodes", type=int, default=3)
     parser.add_argument("--vector-envs", type=int, default=2)
+    parser.add_argument("--vector-scenarios", default="bellaire",
+                        help="comma-separated scenarios of the vector rows (c), e.g. bellaire,bellaire-4bus")
     parser.add_argument("--only-vector", action="store_true", help="only (c): single, sync and async side by side")
     args = parser.parse_args()
     warnings.filterwarnings("ignore", message=".*infinity.*")
@@ -125,37 +171,34 @@ def main() -> None:
         "bare plant loop, bellaire-4bus": lambda: bare_steps_per_s("bellaire-4bus", args.episodes),
     }
     n = args.vector_envs
-    vector = {
-        "single BusSpeedEnv, Dict (env-steps)": lambda: env_steps_per_s(BusSpeedEnv("bellaire"), args.episodes),
-        f"SyncVectorEnv x {n}, Dict (env-steps)": lambda: vector_steps_per_s("sync", n, args.episodes),
-        f"AsyncVectorEnv x {n}, Dict (env-steps)": lambda: vector_steps_per_s("async", n, args.episodes),
-        "single BusSpeedFlat (env-steps)": lambda: env_steps_per_s(make_flat(scenario="bellaire"), args.episodes),
-        f"SyncVectorEnv x {n}, flat (env-steps)": lambda: vector_steps_per_s("sync", n, args.episodes, True),
-        f"AsyncVectorEnv x {n}, flat (env-steps)": lambda: vector_steps_per_s("async", n, args.episodes, True),
-        "single BusSpeedFlat, step_info='mask' (env-steps)": lambda: env_steps_per_s(
-            make_flat(scenario="bellaire", step_info="mask"), args.episodes),
-        f"SyncVectorEnv x {n}, flat, mask (env-steps)": lambda: vector_steps_per_s("sync", n, args.episodes, True,
-                                                                                  "mask"),
-        f"AsyncVectorEnv x {n}, flat, mask (env-steps)": lambda: vector_steps_per_s("async", n, args.episodes, True,
-                                                                                   "mask"),
-    }
+    vector = {}
+    for scenario in args.vector_scenarios.split(","):
+        for label, (kind, build) in vector_cases(scenario, n).items():
+            vector[label] = (lambda kind=kind, build=build: vector_steps_per_s(kind, n, args.episodes, build))
     cases = vector if args.only_vector else {**cases, **vector}
-    wall: dict[str, float] = {}
-    cpu: dict[str, float] = {}
+    runs: dict[str, list[tuple[float, float]]] = {label: [] for label in cases}
     print(f"load average before: {os.getloadavg()[0]:.2f}")
-    print(f"{'':52s} {'per wall s':>12s} {'per CPU s':>12s}")
-    for label, run in cases.items():
-        rates = [run() for _ in range(args.repeats)]
-        wall[label] = statistics.median(r[0] for r in rates)
-        cpu[label] = statistics.median(r[1] for r in rates)
-        print(f"{label:52s} {wall[label]:>12,.0f} {cpu[label]:>12,.0f}  steps/s   (load {os.getloadavg()[0]:.2f})")
-    singles = {"Dict": "single BusSpeedEnv, Dict (env-steps)", "flat": "single BusSpeedFlat (env-steps)",
-               "flat, mask": "single BusSpeedFlat, step_info='mask' (env-steps)"}
-    for kind, single_label in singles.items():
-        single = wall[single_label]
-        sync, asyn = wall[f"SyncVectorEnv x {n}, {kind} (env-steps)"], wall[f"AsyncVectorEnv x {n}, {kind} (env-steps)"]
-        print(f"{kind}: env-steps per wall second over one env's: sync x {n} {sync / single:.2f}, "
-              f"async x {n} {asyn / single:.2f} (target for async: at least 1)")
+    # round robin: every repeat runs every case once, so single, sync and async share the load's moods
+    for repeat in range(args.repeats):
+        for label, run in cases.items():
+            runs[label].append(run())
+        print(f"repeat {repeat + 1} of {args.repeats} done (load {os.getloadavg()[0]:.2f})", flush=True)
+    wall = {label: statistics.median(r[0] for r in rates) for label, rates in runs.items()}
+    cpu = {label: statistics.median(r[1] for r in rates) for label, rates in runs.items()}
+    print(f"{'':64s} {'per wall s':>12s} {'per CPU s':>12s}")
+    for label in cases:
+        print(f"{label:64s} {wall[label]:>12,.0f} {cpu[label]:>12,.0f}  steps/s")
+    groups = sorted({label.split(": ")[0] for label in vector})
+    for group in groups:
+        single = wall[f"{group}: single env"]
+        sync, asyn = wall[f"{group}: SyncVectorEnv x {n}"], wall[f"{group}: AsyncVectorEnv x {n}"]
+        if "null env" in group:
+            print(f"{group}: an async vector step of {n} envs that do nothing takes {1e6 * n / asyn:.0f} us "
+                  f"(the pipes' round trip and Gymnasium's bookkeeping), a sync one {1e6 * n / sync:.0f} us")
+            continue
+        print(f"{group}: over one env's env-steps per wall second: sync x {n} {sync / single:.2f}, "
+              f"async x {n} {asyn / single:.2f} (target for async: at least 1); one env {1e6 / single:.0f} us "
+              f"a step, an async vector step {1e6 * n / asyn:.0f} us")
     for name, rate in (() if args.only_vector else (("wall", wall), ("CPU", cpu))):
         one = rate["bare plant loop, bellaire"] / rate["BusSpeedEnv, bellaire (1 bus)"]
         four = rate["bare plant loop, bellaire-4bus"] / rate["BusSpeedParallelEnv, bellaire-4bus (4 agents)"]

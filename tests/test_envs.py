@@ -482,6 +482,10 @@ def test_the_flat_env_gives_gymnasiums_flattening_exactly():
             expected = spaces.flatten(inner.observation_space, observe_dict(inner))
             assert obs.dtype == expected.dtype
             np.testing.assert_array_equal(obs, expected)
+            # a Dict whose entries are not observe()'s slices of one array takes the entry-by-entry path
+            rebuilt = {key: value.copy() if isinstance(value, np.ndarray) else value
+                       for key, value in observe_dict(inner).items()}
+            np.testing.assert_array_equal(flat.observation(rebuilt), expected)
             obs, _, terminated, truncated, info = flat.step(agent(obs, info))
             done = terminated or truncated
 

@@ -21,7 +21,14 @@ from gymnasium.wrappers import FlattenObservation
 
 from safestop.envs._bridge import PlantView
 from safestop.envs.episode import Episode, EpisodeConfig, EpisodeSettings
-from safestop.envs.observation import action_mask, action_space, check_action, observation_space, observe
+from safestop.envs.observation import (
+    VALUE_SLICES,
+    action_mask,
+    action_space,
+    check_action,
+    observation_space,
+    observe,
+)
 from safestop.envs.render import check_render_mode
 from safestop.errors import FieldError
 from safestop.model.randomness import check_seed
@@ -203,8 +210,11 @@ class FastFlattenObservation(FlattenObservation):
     """Gymnasium's ``FlattenObservation`` of the ``Dict`` observation, computed directly.
 
     The same space and the same numbers as ``gymnasium.spaces.flatten`` (a test checks it), in the
-    ``Dict``'s key order, the ``Discrete`` entries one-hot: but one preallocated array filled in
-    place, instead of Gymnasium's generic flatten, which costs more than the env's step itself.
+    ``Dict``'s key order, the ``Discrete`` entries one-hot: but one preallocated array filled by one
+    indexed copy of the array :func:`~safestop.envs.observation.observe` computes (its ``Box``
+    entries are slices of it, :data:`~safestop.envs.observation.VALUE_SLICES`), instead of Gymnasium's
+    generic flatten, which costs more than the env's step itself. A ``Dict`` whose entries are not
+    those slices (one a wrapper rebuilt) is flattened entry by entry, to the same numbers.
     """
 
     def __init__(self, env: gym.Env[Any, Any]) -> None:
@@ -223,14 +233,26 @@ class FastFlattenObservation(FlattenObservation):
                 self._layout.append((key, offset, size, None))
                 offset += size
         self._size = offset
+        self._one_hot = [(key, offset - start) for key, offset, _, start in self._layout if start is not None]
+        # the flat position of each value of observe()'s array, in that array's order
+        where = {key: offset for key, offset, _, start in self._layout if start is None}
+        sizes = {key: size for key, _, size, start in self._layout if start is None}
+        self._values_size = sum(sizes.values())
+        self._box_keys = [key for key, _, _ in VALUE_SLICES]
+        self._targets = np.concatenate([np.arange(where[key], where[key] + sizes[key]) for key in self._box_keys])
 
     def observation(self, observation: dict[str, Any]) -> np.ndarray:
         out = np.zeros(self._size, self.observation_space.dtype)
-        for key, offset, size, start in self._layout:
-            if start is None:
-                out[offset:offset + size] = observation[key]
-            else:
-                out[offset + int(observation[key]) - start] = 1
+        values = observation[self._box_keys[0]].base
+        if (isinstance(values, np.ndarray) and values.shape == (self._values_size,)
+                and all(observation[key].base is values for key in self._box_keys)):
+            out[self._targets] = values
+        else:
+            for key, offset, size, start in self._layout:
+                if start is None:
+                    out[offset:offset + size] = observation[key]
+        for key, at in self._one_hot:
+            out[at + int(observation[key])] = 1
         return out
 
 

@@ -51,6 +51,7 @@ __all__ = [
     "DECREASE",
     "INCREASE",
     "KEEP",
+    "VALUE_SLICES",
     "InvalidActionError",
     "action_mask",
     "action_space",
@@ -61,6 +62,12 @@ __all__ = [
     "observe",
 ]
 
+# Where each Box entry stands in the one array observe() computes (start, end; the queues: the rest)
+VALUE_SLICES: tuple[tuple[str, int, int | None], ...] = (
+    ("loop_position_m", 0, 1), ("distance_to_zone_m", 1, 2), ("lag_m", 2, 3), ("schedule_s", 3, 5),
+    ("dwell_s", 5, 6), ("to_alight", 6, 7), ("onboard", 7, 8), ("traffic_mps", 8, 9), ("time_s", 9, 10),
+    ("queues", 10, None),
+)
 DECREASE, KEEP, INCREASE = 0, 1, 2
 MODE_DONE = 3
 _F32 = np.float32
@@ -113,8 +120,9 @@ def observe(model: PlantModel, state: PlantState, index: int) -> dict[str, Any]:
         mode, sched = MODE_DONE, None
     moving, dwelling = bus.mode == MOVE, bus.mode == DWELL
     arr_s, dep_s = (0.0, 0.0) if sched is None else (sched[0] - t, sched[1] - t)
-    # One float32 array for every Box entry, handed out as slices: one allocation instead of eleven
-    # (the observation is most of an env step's own cost). The slices are views: copy before changing one.
+    # One float32 array for every Box entry (laid out as VALUE_SLICES), handed out as slices: one allocation
+    # instead of eleven (the observation is most of an env step's own cost), and the flat env copies
+    # it in one go. The slices are views: copy before changing one.
     values = np.array([
         bus.position_m % model.loop_m,
         model.zone_start(bus) - bus.position_m if moving else 0.0,
@@ -123,21 +131,10 @@ def observe(model: PlantModel, state: PlantState, index: int) -> dict[str, Any]:
         t - bus.arrival_s if dwelling else 0.0,
         bus.to_alight, bus.onboard, bus.traffic_mps, t, *state.queues,
     ], _F32)
-    return {
-        "mode": mode,
-        "speed_level": bus.level if moving else 0,
-        "stop": bus.stop,
-        "loop_position_m": values[0:1],
-        "distance_to_zone_m": values[1:2],
-        "lag_m": values[2:3],
-        "schedule_s": values[3:5],
-        "dwell_s": values[5:6],
-        "to_alight": values[6:7],
-        "onboard": values[7:8],
-        "traffic_mps": values[8:9],
-        "time_s": values[9:10],
-        "queues": values[10:],
-    }
+    obs: dict[str, Any] = {"mode": mode, "speed_level": bus.level if moving else 0, "stop": bus.stop}
+    for key, start, end in VALUE_SLICES:
+        obs[key] = values[start:end]
+    return obs
 
 
 def action_mask(model: PlantModel, state: PlantState, index: int) -> np.ndarray:
