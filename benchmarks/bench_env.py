@@ -105,11 +105,16 @@ def vector_steps_per_s(kind: str, n_envs: int, episodes: int, build) -> tuple[fl
         return env_steps_per_s(build(), episodes)
     from gymnasium.vector import AsyncVectorEnv, SyncVectorEnv
 
-    cls = AsyncVectorEnv if kind == "async" else SyncVectorEnv
-    vec = cls([build for _ in range(n_envs)])
+    if kind == "async-options":  # the async options that might matter per step: no copy, reset in the same step
+        from gymnasium.vector import AutoresetMode
+
+        vec = AsyncVectorEnv([build for _ in range(n_envs)], copy=False, autoreset_mode=AutoresetMode.SAME_STEP)
+    else:
+        vec = (AsyncVectorEnv if kind == "async" else SyncVectorEnv)([build for _ in range(n_envs)])
     vec.reset(seed=0)
     vec.action_space.seed(0)
-    steps = episodes * 3600
+    config = getattr(build().unwrapped, "config", None)  # the steps of as many episodes as the single env runs
+    steps = episodes * (3600 if config is None else config.duration_s)
     start, cpu = time.perf_counter(), time.process_time()
     for _ in range(steps):
         vec.step(vec.action_space.sample())
@@ -118,14 +123,16 @@ def vector_steps_per_s(kind: str, n_envs: int, episodes: int, build) -> tuple[fl
     return steps * n_envs / wall, steps * n_envs / max(used, 1e-9)
 
 
-def vector_cases(scenario: str, n: int) -> dict[str, tuple[str, object]]:
-    """Label -> (kind, env builder): single, sync and async for each observation and info, and the floor."""
+def vector_cases(scenario: str, n: int, floor: bool) -> dict[str, tuple[str, object]]:
+    """Label -> (kind, env builder): single, sync and async for each observation and info (and the floor)."""
     cases = {}
-    for obs, info in (("dict", "full"), ("flat", "mask"), ("flat", "none"), ("null", "none")):
+    for obs, info in (("dict", "full"), ("flat", "mask"), ("flat", "none")) + ((("null", "none"),) if floor else ()):
         group = f"{scenario}, {obs}, step_info={info}" if obs != "null" else f"{scenario}, null env (floor)"
-        for kind in ("single", "sync", "async"):
-            label = f"{group}: {'single env' if kind == 'single' else f'{kind.capitalize()}VectorEnv x {n}'}"
-            cases[label] = (kind, vector_builder(scenario, obs, info))
+        kinds = {"single": "single env", "sync": f"SyncVectorEnv x {n}", "async": f"AsyncVectorEnv x {n}"}
+        if info == "none":
+            kinds["async-options"] = f"AsyncVectorEnv x {n}, copy=False, same-step autoreset"
+        for kind, name in kinds.items():
+            cases[f"{group}: {name}"] = (kind, vector_builder(scenario, obs, info))
     return cases
 
 
@@ -172,8 +179,8 @@ def main() -> None:
     }
     n = args.vector_envs
     vector = {}
-    for scenario in args.vector_scenarios.split(","):
-        for label, (kind, build) in vector_cases(scenario, n).items():
+    for i, scenario in enumerate(args.vector_scenarios.split(",")):
+        for label, (kind, build) in vector_cases(scenario, n, floor=i == 0).items():
             vector[label] = (lambda kind=kind, build=build: vector_steps_per_s(kind, n, args.episodes, build))
     cases = vector if args.only_vector else {**cases, **vector}
     runs: dict[str, list[tuple[float, float]]] = {label: [] for label in cases}
@@ -185,20 +192,22 @@ def main() -> None:
         print(f"repeat {repeat + 1} of {args.repeats} done (load {os.getloadavg()[0]:.2f})", flush=True)
     wall = {label: statistics.median(r[0] for r in rates) for label, rates in runs.items()}
     cpu = {label: statistics.median(r[1] for r in rates) for label, rates in runs.items()}
-    print(f"{'':64s} {'per wall s':>12s} {'per CPU s':>12s}")
+    print(f"{'':78s} {'per wall s':>12s} {'per CPU s':>12s}")
     for label in cases:
-        print(f"{label:64s} {wall[label]:>12,.0f} {cpu[label]:>12,.0f}  steps/s")
+        print(f"{label:78s} {wall[label]:>12,.0f} {cpu[label]:>12,.0f}  steps/s")
     groups = sorted({label.split(": ")[0] for label in vector})
     for group in groups:
         single = wall[f"{group}: single env"]
         sync, asyn = wall[f"{group}: SyncVectorEnv x {n}"], wall[f"{group}: AsyncVectorEnv x {n}"]
+        options = wall.get(f"{group}: AsyncVectorEnv x {n}, copy=False, same-step autoreset")
         if "null env" in group:
             print(f"{group}: an async vector step of {n} envs that do nothing takes {1e6 * n / asyn:.0f} us "
                   f"(the pipes' round trip and Gymnasium's bookkeeping), a sync one {1e6 * n / sync:.0f} us")
             continue
         print(f"{group}: over one env's env-steps per wall second: sync x {n} {sync / single:.2f}, "
-              f"async x {n} {asyn / single:.2f} (target for async: at least 1); one env {1e6 / single:.0f} us "
-              f"a step, an async vector step {1e6 * n / asyn:.0f} us")
+              f"async x {n} {asyn / single:.2f}" + ("" if options is None else f" ({options / single:.2f} with "
+              "copy=False, same-step autoreset)") + f" (target for async: at least 1); one env {1e6 / single:.0f} "
+              f"us a step, an async vector step {1e6 * n / asyn:.0f} us")
     for name, rate in (() if args.only_vector else (("wall", wall), ("CPU", cpu))):
         one = rate["bare plant loop, bellaire"] / rate["BusSpeedEnv, bellaire (1 bus)"]
         four = rate["bare plant loop, bellaire-4bus"] / rate["BusSpeedParallelEnv, bellaire-4bus (4 agents)"]
