@@ -13,7 +13,8 @@
     worker process each for the async one), in env-steps a second (a vector step of n envs is n
     env-steps), the same random agent on each env, on each of ``--vector-scenarios``: the ``Dict``
     env with the full step info, the flat env with ``step_info="mask"`` and with ``"none"``, and an
-    env whose step does nothing (the vector's own cost per step, its floor). Every repeat runs every
+    env whose step does nothing (the vector's own cost per step, its floor, beside bare multiprocessing
+    pipes to as many echo processes; ``--only-floor`` runs these alone). Every repeat runs every
     case once (round robin), so the rows compared share the machine's load.
 
 Each figure is the median of ``--repeats`` runs of ``--episodes`` whole episodes (an hour each), per
@@ -85,6 +86,39 @@ class NullEnv(gymnasium.Env):
         return self._obs.copy(), 0.0, False, self._t >= 3600, {}
 
 
+def _echo(pipe) -> None:
+    """A worker that sends back whatever it receives, until ``None``."""
+    while (message := pipe.recv()) is not None:
+        pipe.send(message)
+
+
+def pipe_steps_per_s(n_workers: int, steps: int = 3600) -> tuple[float, float]:
+    """Round trips a second of bare ``multiprocessing`` pipes to ``n_workers`` echo processes, times n.
+
+    What any process-per-env vector pays each step before Gymnasium's own work: send every worker a
+    message, wait for every answer. Counted as ``n_workers`` "env-steps" per round, like a vector step.
+    """
+    import multiprocessing
+
+    pipes, workers = [], []
+    for _ in range(n_workers):
+        parent, child = multiprocessing.Pipe()
+        workers.append(multiprocessing.Process(target=_echo, args=(child,), daemon=True))
+        workers[-1].start()
+        pipes.append(parent)
+    start, cpu = time.perf_counter(), time.process_time()
+    for k in range(steps):
+        for pipe in pipes:
+            pipe.send(("step", k))
+        for pipe in pipes:
+            pipe.recv()
+    wall, used = time.perf_counter() - start, time.process_time() - cpu
+    for pipe, worker in zip(pipes, workers, strict=True):
+        pipe.send(None)
+        worker.join()
+    return steps * n_workers / wall, steps * n_workers / max(used, 1e-9)
+
+
 def vector_builder(scenario: str, obs: str, step_info: str):
     """The env of one row: ``obs`` ``dict``, ``flat`` or ``null`` (a :class:`NullEnv` of the flat env's size)."""
     if obs == "null":
@@ -103,6 +137,8 @@ def vector_steps_per_s(kind: str, n_envs: int, episodes: int, build) -> tuple[fl
     """
     if kind == "single":
         return env_steps_per_s(build(), episodes)
+    if kind == "pipes":
+        return pipe_steps_per_s(n_envs, episodes * 3600)
     from gymnasium.vector import AsyncVectorEnv, SyncVectorEnv
 
     if kind == "async-options":  # the async options that might matter per step: no copy, reset in the same step
@@ -131,6 +167,8 @@ def vector_cases(scenario: str, n: int, floor: bool) -> dict[str, tuple[str, obj
         kinds = {"single": "single env", "sync": f"SyncVectorEnv x {n}", "async": f"AsyncVectorEnv x {n}"}
         if info == "none":
             kinds["async-options"] = f"AsyncVectorEnv x {n}, copy=False, same-step autoreset"
+        if obs == "null":
+            kinds["pipes"] = f"bare multiprocessing pipes to {n} echo workers"
         for kind, name in kinds.items():
             cases[f"{group}: {name}"] = (kind, vector_builder(scenario, obs, info))
     return cases
@@ -164,6 +202,8 @@ def main() -> None:
     parser.add_argument("--vector-scenarios", default="bellaire",
                         help="comma-separated scenarios of the vector rows (c), e.g. bellaire,bellaire-4bus")
     parser.add_argument("--only-vector", action="store_true", help="only (c): single, sync and async side by side")
+    parser.add_argument("--only-floor", action="store_true",
+                        help="with --only-vector: only the do-nothing env's rows and the bare pipes (the floor)")
     args = parser.parse_args()
     warnings.filterwarnings("ignore", message=".*infinity.*")
     cases = {
@@ -181,6 +221,8 @@ def main() -> None:
     vector = {}
     for i, scenario in enumerate(args.vector_scenarios.split(",")):
         for label, (kind, build) in vector_cases(scenario, n, floor=i == 0).items():
+            if args.only_floor and "null env" not in label:
+                continue
             vector[label] = (lambda kind=kind, build=build: vector_steps_per_s(kind, n, args.episodes, build))
     cases = vector if args.only_vector else {**cases, **vector}
     runs: dict[str, list[tuple[float, float]]] = {label: [] for label in cases}
@@ -201,8 +243,10 @@ def main() -> None:
         sync, asyn = wall[f"{group}: SyncVectorEnv x {n}"], wall[f"{group}: AsyncVectorEnv x {n}"]
         options = wall.get(f"{group}: AsyncVectorEnv x {n}, copy=False, same-step autoreset")
         if "null env" in group:
+            pipes = wall[f"{group}: bare multiprocessing pipes to {n} echo workers"]
             print(f"{group}: an async vector step of {n} envs that do nothing takes {1e6 * n / asyn:.0f} us "
-                  f"(the pipes' round trip and Gymnasium's bookkeeping), a sync one {1e6 * n / sync:.0f} us")
+                  f"(the pipes' round trip and Gymnasium's bookkeeping), a sync one {1e6 * n / sync:.0f} us; "
+                  f"a bare round trip to {n} echo processes {1e6 * n / pipes:.0f} us")
             continue
         print(f"{group}: over one env's env-steps per wall second: sync x {n} {sync / single:.2f}, "
               f"async x {n} {asyn / single:.2f}" + ("" if options is None else f" ({options / single:.2f} with "
