@@ -10,6 +10,7 @@ guarantee today"; several minutes), or of every out-and-back route (``--kind out
 cycle a bus, the route's default import; about two minutes a route)::
 
     PYTHONPATH=src:tests python tests/guarantee.py [--seeds 3] [--kind loop|out-and-back|all] [--feed cairns]
+        [--route 2940]
 """
 
 from __future__ import annotations
@@ -120,12 +121,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--kind", choices=("loop", "out-and-back", "all"), default="loop",
                         help="loop patterns (docs/gtfs.md's first table), out-and-back routes (the second), or both")
     parser.add_argument("--feed", default="", help="only the feeds whose file name contains this")
+    parser.add_argument("--route", default="", help="only this route_id (e.g. 2940, 110-423)")
     args = parser.parse_args(argv)
     cases: list[tuple[str, str, int | str]] = []
     if args.kind in ("loop", "all"):
         cases += [c for c in shipped_loops() if args.feed in c[0]]
     if args.kind in ("out-and-back", "all"):
         cases += list(shipped_out_and_back(args.feed))
+    if args.route:
+        cases = [c for c in cases if c[1] == args.route]
     print("| feed | route, pattern | trips | service (h) | baseline pax-s | lookahead pax-s | lookahead vs baseline "
           "(%) | never picked up, baseline | lookahead | holds |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")

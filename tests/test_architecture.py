@@ -137,7 +137,7 @@ def test_light_imports_stay_light(statement: str) -> None:
 # --- only the command line speaks of flags --------------------------------------------------------
 # The packages that may name a flag: the command line, and (rewritten in their own changes) the
 # environments and the GTFS importer.
-SPEAK_OF_FLAGS = ("cli", "envs", "gtfs")
+SPEAK_OF_FLAGS = ("cli", "envs")
 # Flags of other programs, which safestop passes on: SUMO's and netconvert's command lines.
 OTHER_PROGRAMS = {"plants/sumo/plant.py", "plants/sumo/network.py"}
 _FLAG = re.compile(r"(?<![\w-])--[a-z][a-z0-9-]*")

@@ -43,8 +43,10 @@ def test_the_digest_ignores_a_last_bit_and_sees_a_changed_position() -> None:
 # which name fields the scenario leaves unset), recorded with main's importer before issue 22 and re-recorded when
 # issue 23 added four fields: link_time_cv = 0.0 and close_doors_when_ready = false (the rules as before) and the
 # control points (control_stops, control_slack_s), which only the holding strategies read; with those four lines
-# left out every digest was the one recorded before. The same scenario gives the same tables: the plant and the
-# policies are the built-in scenarios' (the cases above).
+# left out every digest was the one recorded before. AtB 2950 p2 re-recorded on purpose: its one trip leaves the
+# depot for a stop 699 m on at the depot's own time (0 s), so the import spreads that stop's time by distance
+# (docs/gtfs.md, "Times"); no other loop has such a run. The same scenario gives the same tables: the plant and
+# the policies are the built-in scenarios' (the cases above).
 LOOP_IMPORTS = json.loads((Path(__file__).parent / "data" / "gtfs-loop-imports.json").read_text())
 FEEDS = Path(__file__).parent / "data" / "gtfs"
 
@@ -57,6 +59,8 @@ def _scenario_digest(text: str) -> str:
 
 
 def _loop_import_digests(feed: str) -> dict[str, str]:
+    from safestop.cli.gtfs import FLAGS
+    from safestop.errors import SafestopError
     from safestop.gtfs.importer import import_route, list_routes, load_feed
 
     fd = load_feed(FEEDS / feed)
@@ -64,8 +68,8 @@ def _loop_import_digests(feed: str) -> dict[str, str]:
     for r in list_routes(fd):
         try:
             imp = import_route(fd, r.route_id, pattern=str(r.pattern))
-        except Exception as exc:  # the import refuses some patterns (recorded as refused, with the reason)
-            out[f"{feed}/{r.route_id}/p{r.pattern}"] = "refused: " + str(exc)[:80]
+        except SafestopError as exc:  # the import refuses some patterns (recorded as refused, in the CLI's words)
+            out[f"{feed}/{r.route_id}/p{r.pattern}"] = "refused: " + exc.worded(FLAGS)[:80]
             continue
         out[f"{feed}/{r.route_id}/p{r.pattern}"] = _scenario_digest(imp.scenario.to_toml())
     return out

@@ -346,3 +346,41 @@ def test_a_pair_without_a_cycle_that_day_is_one_line_and_exit_2(tmp_path: Path, 
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "cannot become a cycle that day" in err and "longer than a layover" in err, err
     assert "Traceback" not in err and not (tmp_path / "g.toml").exists()
+
+
+def _shared_far_time(feed: dict[str, list[list[object]]]) -> dict[str, list[list[object]]]:
+    """The feed with each inbound trip's second stop (Mid) given the far terminal's departure time."""
+    rows = feed["stop_times.txt"]
+    for k, row in enumerate(rows[1:], start=1):
+        if str(row[0]).startswith("in") and row[4] == 2:
+            first = rows[k - 1]
+            rows[k] = [row[0], first[2], first[2], row[3], row[4]]
+    return feed
+
+
+def test_a_0_s_run_out_of_the_far_terminal_is_spread_over_the_stops_sharing_its_time(tmp_path: Path) -> None:
+    from safestop.cli.gtfs import FLAGS
+    from safestop.gtfs.scenario import Assumptions
+
+    path = write_feed(tmp_path / "zero.zip", _shared_far_time(out_back_feed(blocks=True)))
+    imp = import_route(path, "R", date=DATE)
+    sc = imp.scenario
+    far, mid = 3, 4  # the cycle: Home, A, Mid, Far, Mid, B
+    # 800 m in 0 s, where the route's pace (800 m a 120 s run) needs 120 s, more than the 60 s of extra dwell
+    spread = [w for w in imp.warning_lines(FLAGS) if w.startswith("the schedule times the 800 m after stop 3")]
+    assert len(spread) == 1, imp.warnings
+    assert ("(Stop F (F), the far terminal) 0 s on 3 of 3 trip(s) (e.g. out0+in0), where the route's median pace "
+            "needs 120 s" in spread[0]) and spread[0].endswith("the times of stop 4 are spread by distance over the "
+                                                               "240 s the feed gives to stop 5, Stop B (B)")
+    for trip in sc.timetable.trips or []:
+        leave, at_b = trip.departure_s[far], trip.arrival_s[mid + 1]
+        # Mid is half-way from Far to B: half the 240 s the feed gives the two runs
+        assert trip.arrival_s[mid] == trip.departure_s[mid] == leave + 120 and at_b == leave + 240
+    assert sc.timetable.run_times_s[far] == 120 and sc.timetable.run_times_s[mid] == 120
+    # within the minute a bus may be late and count as on time the run is the rounding: the feed's times stay
+    lenient = import_route(path, "R", date=DATE, assumptions=Assumptions(extra_dwell_s=150))
+    assert not any("are spread by distance" in w for w in lenient.warnings)
+    assert all(t.arrival_s[mid] == t.departure_s[far] for t in lenient.scenario.timetable.trips or [])
+    # a feed that gives the run its time is imported as before: no spreading
+    plain = _import(tmp_path, "plain", blocks=True)
+    assert not any("are spread by distance" in w for w in plain.warnings)

@@ -16,9 +16,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from safestop.cli.gtfs import FLAGS
 from safestop.cli.main import main
 from safestop.control import LookaheadProblem, brute_force, solve
-from safestop.errors import ConfigError, ScenarioError
+from safestop.errors import ConfigError, FieldError, ScenarioError, worded
 from safestop.gtfs.demand import (
     DEFAULT_PEAK_LOAD_SHARE,
     default_rate_per_h,
@@ -428,8 +429,10 @@ def test_a_frequency_template_trip_id_picks_its_pattern(tmp_path: Path) -> None:
     feed = write_feed(tmp_path / "f.zip", ring_feed(frequencies=True, trips=6))
     imp = import_route(feed, "R", date=DATE, pattern="T0")
     assert imp.pattern == 1 and len(imp.trip_ids) == 6 and imp.trip_ids[0].startswith("T0-freq-")
-    with pytest.raises(ConfigError, match="--pattern must be"):
+    with pytest.raises(FieldError, match="`pattern` must be") as refused:
         import_route(feed, "R", date=DATE, pattern="T7")
+    # the error names its field as data; the command line words it with the flag
+    assert refused.value.field == "pattern" and refused.value.worded(FLAGS).startswith("--pattern must be")
 
 
 def test_an_undefined_stop_id_leaves_its_trip_out_of_routes_and_import_alike(tmp_path: Path, capsys) -> None:
@@ -455,11 +458,13 @@ def test_the_default_date_lies_in_the_feed_info_window(tmp_path: Path, capsys) -
                               "feed_end_date"], ["Ring", "https://example.org", "en", "20240610", "20240630"]]
     path = write_feed(tmp_path / "window.zip", feed)
     imp = import_route(path, "R")
-    assert imp.date == "20240610" and imp.warnings[:1] != ("--date",)
+    assert imp.date == "20240610"
     assert not any("validity window" in w for w in imp.warnings)
     outside = import_route(path, "R", date="2024-03-04")
-    assert any(w.startswith("--date 2024-03-04 is outside the feed's validity window (2024-06-10 to 2024-06-30")
+    assert any(w.startswith("`date` 2024-03-04 is outside the feed's validity window (2024-06-10 to 2024-06-30")
                for w in outside.warnings)
+    assert any(w.startswith("--date 2024-03-04 is outside the feed's validity window (2024-06-10 to 2024-06-30")
+               for w in outside.warning_lines(FLAGS))
     feed["feed_info.txt"][1][3] = "June"
     err = _fails(["gtfs", "routes", str(write_feed(tmp_path / "bad-window.zip", feed))], capsys)
     assert "feed_info.txt feed_start_date must be a date YYYYMMDD, got 'June'" in err
@@ -533,10 +538,10 @@ def test_missing_hours_and_counts_after_the_service_get_a_line_each(tmp_path: Pa
     csv_path.write_text("\n".join(rows) + "\n")
     # 18 trips from 06:00 every 600 s, 1440 s a loop: the service ends 09:14, so 10:00-11:00 is after it
     imp = import_route(write_feed(tmp_path / "ring.zip", ring_feed()), "R", date=DATE, demand=csv_path)
-    holes = [n for n in imp.notes if "have no row" in n]
+    holes = [worded(n, FLAGS) for n in imp.notes if "have no row" in n]
     assert holes == ["--demand: 2 stop-hours between the table's first and last hour have no row, so no riders "
                      "arrive then (rate 0; e.g. stop S3 at 07:00)"]
-    late = [n for n in imp.notes if "after the end of service" in n]
+    late = [n for n in imp.summary_lines(FLAGS) if "after the end of service" in n]
     assert len(late) == 1 and late[0].startswith(f"--demand: {sum(10 + m for m in range(12))} riders counted from "
                                                  "10:00 to 11:00, after the end of service (09:14:00)"), late
     rates = imp.scenario.demand.hourly_rates_per_h

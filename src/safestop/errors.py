@@ -11,7 +11,8 @@ The library words an error with the field (``` `duration_s` must be ...```); onl
 line knows which flag sets a field and words the same error with the flag (``--duration must be
 ...``), see :meth:`SafestopError.worded`. A reason that speaks of another setting names it as
 ``{overwrite}`` and lists it in ``mentions``; the library words it `` `overwrite` ``, the command
-line as its flag. No error is ever routed by its text: the field and the path are data.
+line as its flag. No error is ever routed by its text: the field and the path are data. A note or
+a warning that speaks of a setting is a :class:`Remark`, worded the same way.
 """
 
 from __future__ import annotations
@@ -23,8 +24,10 @@ __all__ = [
     "FieldError",
     "InfeasibleActionError",
     "PathValueError",
+    "Remark",
     "SafestopError",
     "ScenarioError",
+    "worded",
 ]
 
 
@@ -47,15 +50,14 @@ class SafestopError(Exception):
 
     def worded(self, names: Mapping[str, str] | None = None) -> str:
         """The message, each setting named as ``names`` calls it (a flag), or in backquotes."""
-        names = names or {}
-        reason = self.reason
-        for other in self.mentions:
-            reason = reason.replace(f"{{{other}}}", names.get(other, f"`{other}`"))
+        return self.remark().worded(names)
+
+    def remark(self) -> Remark:
+        """The message as a :class:`Remark`: its settings still data, for a table cell or a note to word later."""
         if self.field is None:
-            return reason
-        name = names.get(self.field, f"`{self.field}`")
-        sep = "" if reason[:1] in (":", ",") else " "
-        return f"{name}{sep}{reason}"
+            return Remark(self.reason, self.mentions)
+        sep = "" if self.reason[:1] in (":", ",") else " "
+        return Remark(f"{{{self.field}}}{sep}{self.reason}", (self.field, *self.mentions))
 
     def __str__(self) -> str:
         return self.worded()
@@ -68,6 +70,43 @@ class SafestopError(Exception):
 def _rebuild(cls: type[SafestopError], reason: str, field: str | None, path: str | None,
              mentions: tuple[str, ...] = ()) -> SafestopError:
     return cls(reason, field=field, path=path, mentions=mentions)
+
+
+def _mention(text: str, mentions: tuple[str, ...], names: Mapping[str, str]) -> str:
+    """``text`` with each ``{name}`` of ``mentions`` worded as ``names`` calls it, or in backquotes."""
+    for other in mentions:
+        text = text.replace(f"{{{other}}}", names.get(other, f"`{other}`"))
+    return text
+
+
+class Remark(str):
+    """A note or a warning that speaks of settings, worded as an error is (:meth:`SafestopError.worded`).
+
+    ``Remark("{demand}: 2 stop-hours have no row", mentions=("demand",))`` is the string
+    "`demand`: 2 stop-hours have no row" (the library's words), and ``.worded(names)`` names each
+    setting as ``names`` calls it: the command line words it with its flag. Only the ``{name}`` of
+    a mention is replaced, so other braces in the text (a stop's name) stay as they are.
+    """
+
+    template: str
+    mentions: tuple[str, ...]
+
+    def __new__(cls, template: str, mentions: tuple[str, ...] = ()) -> Remark:
+        self = super().__new__(cls, _mention(template, tuple(mentions), {}))
+        self.template, self.mentions = template, tuple(mentions)
+        return self
+
+    def worded(self, names: Mapping[str, str] | None = None) -> str:
+        """The text, each setting named as ``names`` calls it (a flag), or in backquotes."""
+        return _mention(self.template, self.mentions, names or {})
+
+    def __reduce__(self) -> tuple[object, ...]:
+        return (Remark, (self.template, self.mentions))
+
+
+def worded(line: str, names: Mapping[str, str] | None = None) -> str:
+    """A note or warning line as ``names`` words its settings (a :class:`Remark`), else as it is."""
+    return line.worded(names) if isinstance(line, Remark) else line
 
 
 class ScenarioError(SafestopError):

@@ -11,7 +11,7 @@ import typer
 from rich.console import Console
 
 from safestop.console import print_table
-from safestop.errors import ConfigError, FieldError
+from safestop.errors import ConfigError, SafestopError, worded
 
 __all__ = ["gtfs_app"]
 
@@ -127,15 +127,15 @@ def import_(
         result = import_route(feed, route, date=date, pattern=pattern, start=start, end=end, dist_units=dist_units,
                               loop_distance_m=loop_distance,
                               assumptions=Assumptions(zone_half_width_m=zone_half_width), demand=demand)
-    text = result.to_toml()
+    text = result.to_toml(FLAGS)
     try:
         atomic_write_text(out, text)
     except OSError as exc:
         raise ConfigError(f"cannot write {out}: {exc.strerror or exc}", field="out") from None
     _out.print(f"wrote {out}: {result.scenario.name}", markup=False, highlight=False, soft_wrap=True)
-    for line in result.summary_lines():
+    for line in result.summary_lines(FLAGS):
         _out.print(f"  {line}", markup=False, highlight=False, soft_wrap=True)
-    for line in result.warnings:
+    for line in result.warning_lines(FLAGS):
         _err.print(f"warning: {line}", markup=False, highlight=False, soft_wrap=True)
     _out.print(f"check it with: safestop scenario show {out}", markup=False, highlight=False, soft_wrap=True)
 
@@ -154,14 +154,14 @@ def _import_all(feed: Path, out: Path, overwrite: bool, loop_distance: float, as
     made = [(r, imp) for r, imp in rows if imp is not None]
     with atomic_dir(out, "gtfs import --all", overwrite=overwrite) as tmp:
         for row, imp in made:
-            (tmp / row.file).write_text(imp.to_toml(), encoding="utf-8")
-        (tmp / "routes.csv").write_text(routes_csv([r for r, _ in rows]), encoding="utf-8")
+            (tmp / row.file).write_text(imp.to_toml(FLAGS), encoding="utf-8")
+        (tmp / "routes.csv").write_text(routes_csv([r for r, _ in rows], FLAGS), encoding="utf-8")
     print_table(("route", "name", "kind", "stops", "trips", "buses", "headway (min)", "loop (km)", "warnings",
                  "left out because"),
                 [(r.route_id, r.label_short(), r.kind, str(r.stops or ""), str(r.trips or ""), str(r.buses or ""),
                   "" if not r.headway_s else f"{r.headway_s / 60:.0f}",
                   f"{r.loop_length_m / 1000:.1f}" if r.loop_length_m else "", str(len(r.warnings) or ""),
-                  r.left_out) for r, _ in rows],
+                  worded(r.left_out, FLAGS)) for r, _ in rows],
                 title=f"{feed.name}: {len(made)} of {len(rows)} routes imported")
     _out.print(f"wrote {out}: {len(made)} scenario files and routes.csv (each route's kind, stops, buses, headway, "
                "loop length, warnings, or why it was left out)", markup=False, highlight=False, soft_wrap=True)
@@ -178,10 +178,12 @@ FLAGS = {"pattern": "--pattern", "route": "--route", "date": "--date", "start": 
 
 @contextmanager
 def _flags() -> Iterator[None]:
-    """Word the library's field errors with the flag that sets the field."""
+    """Word the library's errors that name a setting with the flag that sets it."""
     try:
         yield
-    except FieldError as exc:
+    except SafestopError as exc:
+        if exc.field is None and not exc.mentions:
+            raise
         raise ConfigError(exc.worded(FLAGS)) from None
 
 

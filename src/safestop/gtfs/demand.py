@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import poisson
 
-from safestop.errors import ConfigError
+from safestop.errors import FieldError
 from safestop.io import read_input_file
 from safestop.model.distributions import CountDistribution
 from safestop.model.scenario import MAX_RATE_PER_H
@@ -172,15 +172,15 @@ def read_demand_csv(path: Path | str) -> DemandTable:
     midnight, as in GTFS), ``boardings`` the riders counted boarding at the stop in that hour (a
     rate an hour), ``alightings`` the riders counted alighting there, or ``alighting_share`` the
     share of the riders on board who alight there (one value a stop). Every problem raises
-    :class:`ConfigError` naming the row and column.
+    a :class:`~safestop.errors.FieldError` about ``demand`` naming the file, the row and the column.
     """
     src = Path(path)
-    name = f"--demand {src.name}"
+    name = src.name
     if not src.exists() and not src.is_symlink():
-        raise ConfigError(f"{name}: no such file")
+        raise _refused(f"{name}: no such file")
 
-    def refused(message: str) -> ConfigError:  # read_input_file's one line, the file named as everywhere here
-        return ConfigError(f"{name}{message.removeprefix(str(src))}")
+    def refused(message: str) -> FieldError:  # read_input_file's one line, the file named as everywhere here
+        return _refused(f"{name}{message.removeprefix(str(src))}")
 
     # a FIFO or a device is refused before it is opened (reading a FIFO waits for ever), as scenario files are
     text = read_input_file(src, refused)
@@ -189,46 +189,46 @@ def read_demand_csv(path: Path | str) -> DemandTable:
     reader.fieldnames = header
     missing = [c for c in _COLUMNS if c not in header]
     if missing:
-        raise ConfigError(f"{name}: no column {', '.join(missing)} (it has {', '.join(header) or 'no header'}; "
+        raise _refused(f"{name}: no column {', '.join(missing)} (it has {', '.join(header) or 'no header'}; "
                           f"needs {', '.join(_COLUMNS)} and optionally alightings or alighting_share)")
     if "alightings" in header and "alighting_share" in header:
-        raise ConfigError(f"{name}: give alightings or alighting_share, not both")
+        raise _refused(f"{name}: give alightings or alighting_share, not both")
     unknown = [c for c in header if c not in (*_COLUMNS, "alightings", "alighting_share")]
     if unknown:
-        raise ConfigError(f"{name}: unknown column {unknown[0]!r} (columns: {', '.join(_COLUMNS)}, "
+        raise _refused(f"{name}: unknown column {unknown[0]!r} (columns: {', '.join(_COLUMNS)}, "
                           "alightings or alighting_share)")
     cells: dict[tuple[str, int], float] = {}
     shares: dict[str, float] = {}
     offs: dict[str, float] = {}
     for row_no, row in enumerate(reader, start=2):  # row 1 is the header
         if None in row:
-            raise ConfigError(f"{name} row {row_no}: more fields than the header's {len(header)}")
+            raise _refused(f"{name} row {row_no}: more fields than the header's {len(header)}")
         where = f"{name} row {row_no}"
         stop = (row.get("stop_id") or "").strip()
         if not stop:
-            raise ConfigError(f"{where}: `stop_id` is empty")
+            raise _refused(f"{where}: `stop_id` is empty")
         hour_text = (row.get("hour") or "").strip()
         if not hour_text.isdigit() or int(hour_text) > 47:
-            raise ConfigError(f"{where}: `hour` must be a whole clock hour 0 to 47, got {hour_text!r}")
+            raise _refused(f"{where}: `hour` must be a whole clock hour 0 to 47, got {hour_text!r}")
         hour = int(hour_text)
         if (stop, hour) in cells:
-            raise ConfigError(f"{where}: stop {stop!r} hour {hour} is given twice")
+            raise _refused(f"{where}: stop {stop!r} hour {hour} is given twice")
         cells[stop, hour] = _number(row.get("boardings"), f"{where}: `boardings`")
         if cells[stop, hour] > MAX_RATE_PER_H:
-            raise ConfigError(f"{where}: `boardings` must be at most {MAX_RATE_PER_H:g} riders in the hour (the "
+            raise _refused(f"{where}: `boardings` must be at most {MAX_RATE_PER_H:g} riders in the hour (the "
                               f"bound of a stop's rate, demand.rate_per_h), got {cells[stop, hour]:g}")
         if "alightings" in header:
             offs[stop] = offs.get(stop, 0.0) + _number(row.get("alightings"), f"{where}: `alightings`")
         if "alighting_share" in header:
             share = _number(row.get("alighting_share"), f"{where}: `alighting_share`")
             if share > 1:
-                raise ConfigError(f"{where}: `alighting_share` must be a share from 0 to 1, got {share:g}")
+                raise _refused(f"{where}: `alighting_share` must be a share from 0 to 1, got {share:g}")
             if stop in shares and shares[stop] != share:
-                raise ConfigError(f"{where}: `alighting_share` of stop {stop!r} must be the same in every hour, "
+                raise _refused(f"{where}: `alighting_share` of stop {stop!r} must be the same in every hour, "
                                   f"got {share:g} and {shares[stop]:g}")
             shares[stop] = share
     if not cells:
-        raise ConfigError(f"{name}: no rows")
+        raise _refused(f"{name}: no rows")
     first, last = min(h for _, h in cells), max(h for _, h in cells)
     stops = list(dict.fromkeys(s for s, _ in cells))
     rates = {s: [cells.get((s, h), 0.0) for h in range(first, last + 1)] for s in stops}
@@ -237,14 +237,19 @@ def read_demand_csv(path: Path | str) -> DemandTable:
                        offs if "alightings" in header else None, holes)
 
 
+def _refused(reason: str) -> FieldError:
+    """A problem of the ridership file: an error about the setting ``demand`` (the command line's flag)."""
+    return FieldError("demand", reason)
+
+
 def _number(text: str | None, where: str) -> float:
     value = (text or "").strip()
     try:
         number = float(value)
     except ValueError:
-        raise ConfigError(f"{where} must be a number >= 0, got {value!r}") from None
+        raise _refused(f"{where} must be a number >= 0, got {value!r}") from None
     if not (number >= 0 and math.isfinite(number)):
-        raise ConfigError(f"{where} must be a number >= 0, got {value!r}")
+        raise _refused(f"{where} must be a number >= 0, got {value!r}")
     return number
 
 
@@ -261,7 +266,7 @@ def shares_from_counts(boardings: Sequence[float], alightings: Sequence[float], 
     for m in range(1, len(boardings)):
         off = alightings[m]
         if off > onboard * (1 + 1e-9) + 1e-9:
-            raise ConfigError(f"--demand {source}: `alightings` at {names[m]} ({off:g}) exceed the riders on board "
+            raise _refused(f"{source}: `alightings` at {names[m]} ({off:g}) exceed the riders on board "
                               f"arriving there ({onboard:g}: boardings before it less alightings)")
         shares.append(min(off / onboard, 1.0) if onboard > 0 else 0.0)
         onboard += boardings[m] - off

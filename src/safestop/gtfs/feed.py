@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from safestop.errors import ConfigError, ScenarioError
+from safestop.errors import ConfigError, FieldError, ScenarioError
 from safestop.gtfs.geometry import great_circle_m
 
 __all__ = [
@@ -70,14 +70,14 @@ def _gtfs_kit() -> ModuleType:
     return module
 
 
-def parse_date(text: str | None, flag: str = "--date") -> str | None:
-    """``YYYY-MM-DD`` (or ``YYYYMMDD``) as GTFS's ``YYYYMMDD``; None stays None."""
+def parse_date(text: str | None, field: str = "date") -> str | None:
+    """``YYYY-MM-DD`` (or ``YYYYMMDD``) as GTFS's ``YYYYMMDD``; None stays None (an error names ``field``)."""
     if text is None:
         return None
     try:
         return dt.date.fromisoformat(text.strip()).strftime("%Y%m%d")
     except ValueError:
-        raise ConfigError(f"{flag} must be a date YYYY-MM-DD, got {text!r}") from None
+        raise FieldError(field, f"must be a date YYYY-MM-DD, got {text!r}") from None
 
 
 def _iso(date: str) -> str:
@@ -202,10 +202,9 @@ class Feed:
                 return str(match["route_id"].iloc[0])
             if len(match) > 1:
                 options = ", ".join(match["route_id"].astype(str))
-                raise GtfsError(f"--route: {route!r} names {len(match)} routes ({options}); give a route_id")
-        raise GtfsError(
-            f"--route: no route {route!r} in {self.source.name} ({len(ids)} routes; see `safestop gtfs routes --all`)"
-        )
+                raise GtfsError(f": {route!r} names {len(match)} routes ({options}); give a route_id", field="route")
+        raise GtfsError(f": no route {route!r} in {self.source.name} ({len(ids)} routes; see `safestop gtfs routes "
+                        "{all}`)", field="route", mentions=("all",))
 
     def patterns(self, route_id: str, loop_distance_m: float = DEFAULT_LOOP_DISTANCE_M) -> list[Pattern]:
         """List the route's stop patterns: loops first, ranked by number of trips, then the others."""

@@ -13,12 +13,13 @@ from __future__ import annotations
 import heapq
 import math
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from safestop.errors import ConfigError, FieldError
+from safestop.errors import FieldError, Remark, worded
 from safestop.gtfs.control import control_points
 from safestop.gtfs.cycles import (
     DirectionPair,
@@ -40,7 +41,16 @@ from safestop.gtfs.feed import (
     parse_date,
 )
 from safestop.gtfs.geometry import DIST_UNITS_M, StopDistances, stop_distances
-from safestop.gtfs.scenario import Assumptions, TripSchedule, assumed_notes, iso_date, mark_assumed, scenario_data
+from safestop.gtfs.scenario import (
+    Assumptions,
+    SpreadRun,
+    TripSchedule,
+    assumed_notes,
+    iso_date,
+    mark_assumed,
+    scenario_data,
+    spread_terminal_runs,
+)
 from safestop.model.scenario import Scenario
 
 __all__ = [
@@ -95,8 +105,12 @@ class GtfsImport:
         """The service date as YYYY-MM-DD."""
         return f"{self.date[:4]}-{self.date[4:6]}-{self.date[6:]}"
 
-    def summary_lines(self) -> list[str]:
-        """Say what was imported and how, for the console (also the file's header comment)."""
+    def summary_lines(self, names: Mapping[str, str] | None = None) -> list[str]:
+        """Say what was imported and how, for the console (also the file's header comment).
+
+        A note that speaks of a setting (a :class:`~safestop.errors.Remark`) names it as ``names``
+        calls it: the command line passes its flags.
+        """
         sc = self.scenario
         trips = sc.timetable.trips or []
         first = format_clock(self.clock_origin_s + trips[0].arrival_s[0])
@@ -124,16 +138,23 @@ class GtfsImport:
         ]
         if self.skipped_stops:
             lines.append(f"skipped (no pickup, no drop-off): {', '.join(self.skipped_stops)}")
-        lines += list(self.notes)
+        lines += [worded(note, names) for note in self.notes]
         return lines
 
-    def to_toml(self) -> str:
-        """Write the scenario as a commented TOML file; values GTFS does not give are marked assumed."""
+    def warning_lines(self, names: Mapping[str, str] | None = None) -> list[str]:
+        """The import's warnings, each setting they speak of named as ``names`` calls it."""
+        return [worded(line, names) for line in self.warnings]
+
+    def to_toml(self, names: Mapping[str, str] | None = None) -> str:
+        """Write the scenario as a commented TOML file; values GTFS does not give are marked assumed.
+
+        ``names`` words the settings the header's notes speak of (:meth:`summary_lines`).
+        """
         head = [
             "# safestop scenario imported from a GTFS feed with `safestop gtfs import`.",
             f"# feed: {self.feed_name}",
-            *(f"# {line}" for line in self.summary_lines()),
-            *(f"# warning: {line}" for line in self.warnings),
+            *(f"# {line}" for line in self.summary_lines(names)),
+            *(f"# warning: {line}" for line in self.warning_lines(names)),
             "# Trip times are seconds after scenario time 0; each trip's label is its GTFS trip_id.",
             '# Values marked "assumed" are not in GTFS: they are safestop\'s defaults (docs/gtfs.md).',
             "",
@@ -213,13 +234,13 @@ def route_kinds(feed: Feed, loop_distance_m: float = DEFAULT_LOOP_DISTANCE_M) ->
             for r in feed.routes["route_id"].astype(str)]
 
 
-def parse_clock(text: str | None, flag: str) -> int | None:
-    """``HH:MM`` or ``HH:MM:SS`` (hours past 24 allowed) as seconds after midnight."""
+def parse_clock(text: str | None, field: str) -> int | None:
+    """``HH:MM`` or ``HH:MM:SS`` (hours past 24 allowed) as seconds after midnight (an error names ``field``)."""
     if text is None:
         return None
     m = re.fullmatch(r"\s*(\d{1,2}):([0-5]\d)(?::([0-5]\d))?\s*", text)
     if not m:
-        raise ConfigError(f"{flag} must be a time HH:MM or HH:MM:SS, got {text!r}")
+        raise FieldError(field, f"must be a time HH:MM or HH:MM:SS, got {text!r}")
     return int(m[1]) * 3600 + int(m[2]) * 60 + int(m[3] or 0)
 
 
@@ -278,9 +299,9 @@ def import_route(
     a = assumptions or Assumptions()
     table = demand if isinstance(demand, DemandTable) or demand is None else read_demand_csv(demand)
     if dist_units != "auto" and dist_units not in DIST_UNITS_M:
-        raise ConfigError(f"--dist-units must be auto or one of {', '.join(DIST_UNITS_M)}, got {dist_units!r}")
+        raise FieldError("dist_units", f"must be auto or one of {', '.join(DIST_UNITS_M)}, got {dist_units!r}")
     check_loop_distance(loop_distance_m)
-    t_from, t_until = parse_clock(start, "--start"), parse_clock(end, "--end")
+    t_from, t_until = parse_clock(start, "start"), parse_clock(end, "end")
     fd = feed if isinstance(feed, Feed) else load_feed(feed)
     route_id = fd.resolve_route(route)
     label = fd.route_label(route_id)
@@ -295,14 +316,17 @@ def import_route(
     day = parse_date(date)
     if day is None:
         day, where = _busiest_day(fd, loops or [p for pq in pairs for p in (pq.outbound, pq.inbound)])
-        notes.append(f"no --date: took {iso_date(day)}, the day of {where} with most trips on the route")
-    date_warnings = []
+        notes.append(Remark(f"no {{date}}: took {iso_date(day)}, the day of {where} with most trips on the route",
+                            ("date",)))
+    date_warnings: list[str] = []
     if not fd.valid(day):
-        date_warnings.append(f"--date {iso_date(day)} is outside the feed's validity window ({fd.window()}, "
-                             "feed_info.txt): the publisher does not vouch for its timetable that day")
+        date_warnings.append(Remark(f"{{date}} {iso_date(day)} is outside the feed's validity window "
+                                    f"({fd.window()}, feed_info.txt): the publisher does not vouch for its "
+                                    "timetable that day", ("date",)))
     active = fd.services_on(day)
     if not active:
-        raise GtfsError(f"--date {iso_date(day)}: the feed has no service that day (it covers {fd.date_range()})")
+        raise GtfsError(f"{iso_date(day)}: the feed has no service that day (it covers {fd.date_range()})",
+                        field="date")
     far: int | None = None
     if loops:
         pat = _choose_pattern(loops, pattern, active)
@@ -322,14 +346,14 @@ def import_route(
         pat, far = cycles.pattern, cycles.far_index
         notes += cycles.notes
         if not pat.trips:
-            raise GtfsError(f"--date {iso_date(day)}: route {label} (out-and-back pattern pair {pat.number}) cannot "
-                            f"become a cycle that day: {cycles.why}")
+            raise GtfsError(f"{iso_date(day)}: route {label} (out-and-back pattern pair {pat.number}) cannot "
+                            f"become a cycle that day: {cycles.why}", field="date")
     trips = [t for t in pat.trips if t.service_id in active
              and (t_from is None or t.start_s >= t_from) and (t_until is None or t.start_s < t_until)]
     if not trips:
         window = "" if t_from is None and t_until is None else f" starting between {start or 'any'} and {end or 'any'}"
         what = f"loop pattern {pat.number}" if far is None else f"out-and-back pattern pair {pat.number}"
-        raise GtfsError(f"--date {iso_date(day)}: route {label} ({what}) has no trips that day{window}")
+        raise GtfsError(f"{iso_date(day)}: route {label} ({what}) has no trips that day{window}", field="date")
     dist = _distances(fd, pat, trips[0], dist_units)
     kept = _kept_stops(pat, far)
     positions = dist.along_m[kept]
@@ -337,9 +361,13 @@ def import_route(
     times, interpolated = _trip_times(trips, dist.along_m, kept, pat.stop_ids)
     if interpolated:
         notes.append(f"{interpolated} blank stop times interpolated by distance between timepoints")
+    terminals = [] if far is None else [kept.index(far)]
+    times, spread = spread_terminal_runs(times, positions.tolist(), dist.loop_length_m, [0, *terminals],
+                                         a.extra_dwell_s, [t.trip_id for t in trips])
+    names = [f"{fd.stop_name(pat.stop_ids[k])} ({pat.stop_ids[k]})" for k in kept]
+    date_warnings += [_spread_warning(run, names, len(trips), run.stop in terminals) for run in spread]
     origin = int(min(arr[0] for arr, _, _ in times))
     buses, trip_bus, buses_from = _assign_buses(trips, times)
-    terminals = [] if far is None else [kept.index(far)]
     data, more_notes, warnings = scenario_data(fd, route_id, label, day, pat, kept, positions, dist, trips, times,
                                                origin, buses, trip_bus, a, table, terminals)
     notes += more_notes
@@ -397,8 +425,8 @@ def _choose_pattern(loops: list[Pattern], pattern: str | int | None, active: set
     for p in loops:
         if any(t.template_id == text for t in p.trips):
             return p
-    raise ConfigError(f"--pattern must be a loop pattern number 1 to {len(loops)} or a trip_id of the route's "
-                      f"loop trips, got {text!r}")
+    raise FieldError("pattern", f"must be a loop pattern number 1 to {len(loops)} or a trip_id of the route's "
+                                f"loop trips, got {text!r}")
 
 
 def _choose_pair(pairs: list[DirectionPair], pattern: str | int | None, active: set[str]) -> DirectionPair:
@@ -445,7 +473,7 @@ def _check_spacing(fd: Feed, pat: Pattern, kept: list[int], positions: np.ndarra
             b = fd.stop_name(pat.stop_ids[kept[i]] if i < len(kept) else pat.stop_ids[0])
             raise GtfsError(
                 f"stops {a!r} and {b!r} are {gap:.0f} m apart along the loop, not more than two stop-zone "
-                f"half-widths ({2 * zone_m:g} m); use a smaller --zone-half-width"
+                f"half-widths ({2 * zone_m:g} m); use a smaller {{zone_half_width_m}}", mentions=("zone_half_width_m",)
             )
 
 
@@ -475,6 +503,18 @@ def _trip_times(trips: list[TripTimes], along: np.ndarray,
         d = [int(round(dep[k])) for k in kept]
         out.append((a, d, int(round(arr[-1]))))
     return out, filled
+
+
+def _spread_warning(run: SpreadRun, names: list[str], n_trips: int, far: bool) -> str:
+    """Say which run out of a terminal had its time spread, and over what (docs/gtfs.md, "Times")."""
+    where = "the far terminal" if far else "the depot"
+    to = f"stop {run.until}, {names[run.until]}" if run.until < len(names) else "the trip's end"
+    between = ("stop " + str(run.stop + 1) if run.until == run.stop + 2
+               else f"stops {run.stop + 1} to {run.until - 1}")
+    return (f"the schedule times the {run.gap_m:.0f} m after stop {run.stop} ({names[run.stop]}, {where}) "
+            f"0 s on {len(run.trips)} of {n_trips} trip(s) (e.g. {run.trips[0]}), where the route's median pace "
+            f"needs {run.needed_s:.0f} s: every bus leaving on time would be late there, so the times of {between} "
+            f"are spread by distance over the {run.spread_s} s the feed gives to {to}")
 
 
 def _assign_buses(trips: list[TripTimes],

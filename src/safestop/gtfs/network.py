@@ -12,9 +12,10 @@ from __future__ import annotations
 import csv
 import io
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass
 
-from safestop.errors import SafestopError
+from safestop.errors import SafestopError, worded
 from safestop.gtfs.feed import DEFAULT_LOOP_DISTANCE_M, Feed
 from safestop.gtfs.importer import Assumptions, GtfsImport, import_route, route_kinds
 
@@ -44,11 +45,12 @@ class NetworkRow:
         """The route's name, cut to 40 characters for a console table."""
         return self.name if len(self.name) <= 40 else self.name[:39] + "…"
 
-    def cells(self) -> tuple[str, ...]:
-        """The row as text, in :data:`COLUMNS` order."""
+    def cells(self, names: Mapping[str, str] | None = None) -> tuple[str, ...]:
+        """The row as text, in :data:`COLUMNS` order, each setting its text speaks of named as ``names`` calls it."""
         return (self.route_id, self.name, self.kind, self.file, str(self.stops or ""), str(self.trips or ""),
                 str(self.buses or ""), "" if self.headway_s is None else f"{self.headway_s:g}",
-                f"{self.loop_length_m:.0f}" if self.loop_length_m else "", " | ".join(self.warnings), self.left_out)
+                f"{self.loop_length_m:.0f}" if self.loop_length_m else "",
+                " | ".join(worded(w, names) for w in self.warnings), worded(self.left_out, names))
 
 
 def scenario_file_name(route_id: str) -> str:
@@ -68,7 +70,7 @@ def import_network(feed: Feed, *, loop_distance_m: float = DEFAULT_LOOP_DISTANCE
         try:
             imp = import_route(feed, kind.route_id, loop_distance_m=loop_distance_m, assumptions=assumptions)
         except SafestopError as exc:
-            out.append((NetworkRow(kind.route_id, kind.label, kind.kind, left_out=str(exc)), None))
+            out.append((NetworkRow(kind.route_id, kind.label, kind.kind, left_out=exc.remark()), None))
             continue
         name = scenario_file_name(kind.route_id)
         while name in names:  # two route_ids that differ only in unsafe characters
@@ -81,10 +83,10 @@ def import_network(feed: Feed, *, loop_distance_m: float = DEFAULT_LOOP_DISTANCE
     return out
 
 
-def routes_csv(rows: list[NetworkRow]) -> str:
-    """The network's table as CSV (UTF-8, a header row; :data:`COLUMNS`)."""
+def routes_csv(rows: list[NetworkRow], names: Mapping[str, str] | None = None) -> str:
+    """The network's table as CSV (UTF-8, a header row; :data:`COLUMNS`), settings named as ``names`` calls them."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(COLUMNS)
-    writer.writerows(r.cells() for r in rows)
+    writer.writerows(r.cells(names) for r in rows)
     return buf.getvalue()

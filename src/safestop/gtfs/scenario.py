@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from safestop.errors import Remark
 from safestop.gtfs.demand import (
     DEFAULT_PEAK_LOAD_SHARE,
     FULL_PROBABILITY,
@@ -34,7 +35,10 @@ __all__ = [
     "iso_date",
     "mark_assumed",
     "scenario_data",
+    "SpreadRun",
+    "median_running_s",
     "segment_speeds",
+    "spread_terminal_runs",
 ]
 
 TripSchedule = tuple[list[int], list[int], int]
@@ -130,6 +134,72 @@ def segment_speeds(gaps_m: list[float], runs_s: list[int], max_mps: float) -> tu
     return [round(min(p, max_mps), 3) for p in paces], pooled
 
 
+def median_running_s(times: list[TripSchedule]) -> float:
+    """The trips' median scheduled running time: first departure to end, less the dwell at the later stops."""
+    return float(np.median([end - dep[0] - sum(d - a_ for a_, d in zip(arr[1:], dep[1:], strict=True))
+                            for arr, dep, end in times]))
+
+
+@dataclass(frozen=True)
+class SpreadRun:
+    """A run out of a terminal the schedule times too short, and its time spread (:func:`spread_terminal_runs`)."""
+
+    stop: int
+    """The terminal (scenario stop index) the run leaves."""
+    gap_m: float
+    needed_s: float
+    """The run at the pattern's median pace."""
+    until: int
+    """The first stop after it whose time the feed gives later than the terminal's departure (n: the trip's end)."""
+    spread_s: int
+    """The time from the terminal's departure to that stop, spread by distance over the stops before it."""
+    trips: list[str]
+    """The trips whose times were spread."""
+
+
+def spread_terminal_runs(times: list[TripSchedule], positions_m: list[float], loop_m: float,
+                         terminals: list[int], late_s: float,
+                         labels: list[str]) -> tuple[list[TripSchedule], list[SpreadRun]]:
+    """Spread the time of an implausible 0 s run out of a terminal over the stops that share its time.
+
+    A bus leaves a terminal (the depot, an out-and-back cycle's far terminal) at its scheduled
+    departure, having waited its layover there, so the run to the next stop decides whether it is on
+    time there, on every trip. GTFS times are often to the minute, and a feed may give the next stop
+    the terminal's own time (AtB 2940: 1,018 m in 0 s). Such a run is implausible when the pattern's
+    median pace (loop length over :func:`median_running_s`) needs more than ``late_s`` for it (the
+    extra dwell: how late a bus may be and still count as on time); a shorter one is the minute's
+    rounding and is left as the feed gives it. For such a trip the stops that share the terminal's
+    departure time are given times by distance up to the first stop the feed times later (as GTFS
+    consumers interpolate stops that share a time); a later departure the feed gives one of them is
+    kept. Returns the trips' times and each spread run (one entry a terminal).
+    """
+    pace = loop_m / median_running_s(times) if times else 0.0
+    n = len(positions_m)
+    where = [*positions_m, loop_m]
+    out: list[TripSchedule] = []
+    found: dict[int, SpreadRun] = {}
+    for (arr, dep, end), label in zip(times, labels, strict=True):
+        arr, dep = list(arr), list(dep)
+        for k in terminals:
+            run = (arr[k + 1] if k + 1 < n else end) - dep[k]
+            gap = where[k + 1] - where[k]
+            if run > 0 or pace <= 0 or gap / pace - run <= late_s:
+                continue
+            j = next((i for i in range(k + 2, n + 1) if (arr[i] if i < n else end) > dep[k]), None)
+            if j is None:
+                continue
+            total = (arr[j] if j < n else end) - dep[k]
+            for i in range(k + 1, j):
+                t = dep[k] + int(round(total * (where[i] - where[k]) / (where[j] - where[k])))
+                arr[i], dep[i] = t, max(t, dep[i])
+            if k in found:
+                found[k].trips.append(label)
+            else:
+                found[k] = SpreadRun(k, gap, gap / pace, j, total, [label])
+        out.append((arr, dep, end))
+    return out, [found[k] for k in sorted(found)]
+
+
 def top_level(gaps_m: list[float], runs_s: list[int], factor_mps: float | list[float], level_step: float) -> float:
     """Pick the top speed level: enough for the schedule's fastest well-timed segment, from 2 to 4.
 
@@ -196,11 +266,11 @@ def scenario_data(fd: Feed, route_id: str, label: str, day: str, pat: Pattern, k
     nxt = np.column_stack([arr[:, 1:], end])
     dwell = [_median_int(dep[:, m] - arr[:, m]) for m in range(n)]
     runs = [_median_int(nxt[:, m] - dep[:, m]) for m in range(n)]
-    running = (end - dep[:, 0]) - (dep[:, 1:] - arr[:, 1:]).sum(axis=1)
-    if float(np.median(running)) <= 0:
+    running = median_running_s(times)
+    if running <= 0:
         raise GtfsError(f"route {label}: the scheduled running time of its trips is 0 s, no speed can be derived")
     loop_m = round(dist.loop_length_m, 1)
-    nominal = round(loop_m / float(np.median(running)), 3)
+    nominal = round(loop_m / running, 3)
     rounded = [0.0] + [round(float(x), 1) for x in positions[1:]]
     gaps = [b - a_ for a_, b in zip(rounded, [*rounded[1:], loop_m], strict=True)]
     # Level 1 on each segment keeps its scheduled pace (SPEC.md, "Segment speeds"); the traffic
@@ -314,10 +384,10 @@ def _timetable_warnings(gaps: list[float], runs: list[int], dwells: np.ndarray, 
     quickest = max(range(len(paces)), key=lambda k: paces[k])
     fastest = max(range(len(speeds_mps)), key=lambda k: speeds_mps[k])
     if paces[quickest] > IMPLAUSIBLE_SPEED_MPS:
-        out.append(f"the schedule's pace after stop {quickest} is {paces[quickest]:.1f} m/s ({gaps[quickest]:.0f} m "
-                   f"in {runs[quickest]} s, pooled with its neighbours if timed under a minute), "
-                   f"above {IMPLAUSIBLE_SPEED_MPS:g} m/s, implausible for a bus: check the distances "
-                   "(--dist-units) and the times")
+        out.append(Remark(f"the schedule's pace after stop {quickest} is {paces[quickest]:.1f} m/s "
+                          f"({gaps[quickest]:.0f} m in {runs[quickest]} s, pooled with its neighbours if timed under "
+                          f"a minute), above {IMPLAUSIBLE_SPEED_MPS:g} m/s, implausible for a bus: check the "
+                          "distances ({dist_units}) and the times", ("dist_units",)))
     elif top * speeds_mps[fastest] > IMPLAUSIBLE_SPEED_MPS:
         over = sum(1 for c in speeds_mps if top * c > IMPLAUSIBLE_SPEED_MPS)
         out.append(f"the top speed is above {IMPLAUSIBLE_SPEED_MPS:g} m/s on {over} of {len(gaps)} segments (up to "
@@ -350,29 +420,34 @@ def _default_demand(n_stops: int, headway_s: float, a: Assumptions,
             {"values": alighting.values, "cdf": alighting.cdf}, [note])
 
 
+def _demand_note(text: str) -> Remark:
+    """A note about the ridership counts, led by the setting that gave them (``demand``: ``--demand``)."""
+    return Remark("{demand}: " + text, ("demand",))
+
+
 def _table_demand(table: DemandTable, stop_ids: list[str], names: list[str], origin: int,
                   last_s: int) -> tuple[dict[str, object], dict[str, object], list[str]]:
     """Hourly demand (and alighting shares) from ridership counts, mapped onto the scenario's stops."""
     known = set(stop_ids)
     stray = [s for s in table.rates_per_h if s not in known]
     if stray:
-        raise GtfsError(f"--demand {table.source}: stop_id {stray[0]!r} is not a stop of the imported pattern "
-                        f"(its stops: {', '.join(stop_ids[:6])}{', ...' if len(stop_ids) > 6 else ''})")
-    notes = []
+        raise GtfsError(f"{table.source}: stop_id {stray[0]!r} is not a stop of the imported pattern "
+                        f"(its stops: {', '.join(stop_ids[:6])}{', ...' if len(stop_ids) > 6 else ''})", field="demand")
+    notes: list[str] = []
     served = {s: stop_ids.count(s) for s in known}
     twice = sorted(s for s, c in served.items() if c > 1)
     if twice:
-        notes.append(f"--demand: stops served twice by the pattern ({', '.join(twice)}) get half their counts at "
-                     "each visit")
+        notes.append(_demand_note(f"stops served twice by the pattern ({', '.join(twice)}) get half their counts at "
+                                  "each visit"))
     absent = [names[m] for m, s in enumerate(stop_ids) if s not in table.rates_per_h]
     if absent:
-        notes.append(f"--demand: {len(absent)} stops have no counts, so no riders: {', '.join(absent[:4])}"
-                     f"{', ...' if len(absent) > 4 else ''}")
+        notes.append(_demand_note(f"{len(absent)} stops have no counts, so no riders: {', '.join(absent[:4])}"
+                                  f"{', ...' if len(absent) > 4 else ''}"))
     gaps = [(s, h) for s, h in table.missing if s in known]
     if gaps:
         s, h = gaps[0]
-        notes.append(f"--demand: {len(gaps)} stop-hours between the table's first and last hour have no row, so no "
-                     f"riders arrive then (rate 0; e.g. stop {s} at {h:02d}:00)")
+        notes.append(_demand_note(f"{len(gaps)} stop-hours between the table's first and last hour have no row, so "
+                                  f"no riders arrive then (rate 0; e.g. stop {s} at {h:02d}:00)"))
     zero = [0.0] * table.hours
     rows = [[round(r / served[s], 4) for r in table.rates_per_h.get(s, zero)] for s in stop_ids]
     start_s = table.first_hour * 3600 - origin
@@ -380,15 +455,16 @@ def _table_demand(table: DemandTable, stop_ids: list[str], names: list[str], ori
                                  "hourly_rates_per_h": rows}
     covered = (start_s, start_s + 3600 * table.hours)
     if covered[0] > 0 or covered[1] < last_s:
-        notes.append(f"--demand: the counts cover {format_clock(origin + covered[0])} to "
-                     f"{format_clock(origin + covered[1])}, the service {format_clock(origin)} to "
-                     f"{format_clock(origin + last_s)}: no riders arrive outside the counts")
+        notes.append(_demand_note(f"the counts cover {format_clock(origin + covered[0])} to "
+                                  f"{format_clock(origin + covered[1])}, the service {format_clock(origin)} to "
+                                  f"{format_clock(origin + last_s)}: no riders arrive outside the counts"))
     ends = (origin + last_s) / 3600
     after = [h for h in range(table.first_hour, table.first_hour + table.hours) if h >= ends]
     late = sum(table.rates_per_h.get(s, zero)[h - table.first_hour] for s in known for h in after)
     if late > 0:
-        notes.append(f"--demand: {late:.0f} riders counted from {after[0]:02d}:00 to {after[-1] + 1:02d}:00, after the "
-                     f"end of service ({format_clock(origin + last_s)}): the scenario ends before them")
+        notes.append(_demand_note(f"{late:.0f} riders counted from {after[0]:02d}:00 to {after[-1] + 1:02d}:00, after "
+                                  f"the end of service ({format_clock(origin + last_s)}): the scenario ends before "
+                                  "them"))
     alighting: dict[str, object] = {}
     if table.alighting_share is not None:
         alighting = {"share": [1.0] + [table.alighting_share.get(s, 0.0) for s in stop_ids[1:]]}
