@@ -296,6 +296,40 @@ def test_scenario_file_is_read_relative_to_the_sweep(tmp_path: Path, capsys: pyt
     assert plan.runs[0].duration_s == plan.base.timetable.service_span_s
 
 
+def test_sweep_run_on_one_scenario_file_given_by_the_flag(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    """``sweep run --scenario FILE``: the sweep on that file (a path from the working folder), not its own scenario."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "exp").mkdir()
+    (tmp_path / "other").mkdir()
+    code, scenario_toml, _ = cli(["scenario", "export", "bellaire"], capsys)
+    assert code == 0
+    Path("other/mine.toml").write_text(scenario_toml.replace("capacity = 100", "capacity = 7"), encoding="utf-8")
+    text = ('name = "one"\nscenario = "bellaire"\nduration_s = 120\nrecord_timing = false\npolicies = ["baseline"]\n'
+            'seeds = [0]\n\n[[grid]]\n"demand.scale" = [0.5, 1.0]\n')
+    write_sweep(tmp_path / "exp", text)
+    argv = ["sweep", "run", "exp/sweep.toml", "--scenario", "other/mine.toml", "--out", "out", "--scheduler",
+            "synchronous"]
+    code, stdout, _ = cli(argv, capsys)
+    assert code == 0 and "2 of 2 runs done (2 now" in " ".join(stdout.split())
+    # the runs are the file's: the same keys as a sweep file naming it, and its capacity in every run
+    named = write_sweep(tmp_path / "other", text.replace('"bellaire"', '"mine.toml"'), name="named.toml")
+    assert sorted(p.name for p in Path("out/runs").iterdir()) == sorted(r.key for r in load_plan(named).runs)
+    for run in Path("out/runs").iterdir():
+        assert "capacity = 7" in (run / "scenario.toml").read_text(encoding="utf-8")
+    # it resumes with the same flag, and the store is not the sweep's own scenario's
+    code, _, err = cli(argv, capsys)
+    assert code == 0 and "2 runs, 2 already done; 0 to run" in " ".join(err.split())
+    code, _, err = cli(argv[:3] + argv[5:], capsys)
+    assert code == 2 and "holds another sweep" in err and "Traceback" not in err
+    # a file that is not there: one line, as compare and simulate say it, and nothing written
+    code, _, err = cli(argv[:4] + ["other/none.toml", "--out", "out2", "--scheduler", "synchronous"], capsys)
+    assert code == 2 and err.strip().splitlines() == [
+        "safestop: scenario 'other/none.toml' is neither a built-in (bellaire, bellaire-4bus, bellaire-od, "
+        "bellaire-peak, corridor-35) nor an existing file"]
+    assert not Path("out2").exists()
+
+
 def test_builtin_paper_sensitivity_is_valid(capsys: pytest.CaptureFixture[str]) -> None:
     plan = load_plan("paper-sensitivity")
     assert plan.base.name == "bellaire"

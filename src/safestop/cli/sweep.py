@@ -243,6 +243,10 @@ def sweep_run(
     """
     sweep_file, source, text, folder = load_sweep(sweep)
     if scenario is not None:
+        if not scenario.is_dir():
+            from safestop.model.builtin import load_scenario
+
+            load_scenario(str(scenario))  # a missing or bad file: the one line compare and simulate give
         sweep_file, folder = sweep_file.model_copy(update={"scenario": str(scenario)}), None
     target = Path(sweep_file.scenario) if folder is None else folder / sweep_file.scenario
     if target.is_dir():
