@@ -131,3 +131,18 @@ def test_cairns_out_and_back_routes_hold_over_their_day(route: str) -> None:
     assert imp.kind == "out-and-back"
     v = check(imp.scenario, seeds=3)
     assert v.holds, v
+
+
+@pytest.mark.slow
+def test_atb_2940s_0_s_run_out_of_the_far_terminal_is_spread() -> None:
+    # The feed gives Kvisteroe, 1,018 m after the far terminal Hofles, Hofles' departure time: the
+    # import spreads it (docs/gtfs.md, "Times"), and the 2.9 % [1.4, 4.4] more passenger-seconds it
+    # cost lookahead there are gone; what is left (0.5 % [0.3, 0.6]) is the feed's 0 s runs inside the
+    # inbound trip, which the import keeps ("The guarantee today", out-and-back routes).
+    imp = import_route(ATB, "2940")
+    spread = [w for w in imp.warnings if "are spread by distance" in w]
+    assert len(spread) == 1 and spread[0].startswith("the schedule times the 1018 m after stop 17 (Hofles")
+    trip = (imp.scenario.timetable.trips or [])[0]
+    assert trip.departure_s[17] < trip.arrival_s[18] < trip.arrival_s[19]
+    v = check(imp.scenario, seeds=3)
+    assert v.never_served_hold and v.difference_pct[0] < 1.0, v
