@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.console import Console
 
+from safestop.cli.flags import worded_with
 from safestop.console import print_table
-from safestop.errors import ConfigError, SafestopError, worded
+from safestop.errors import ConfigError, worded
 
 __all__ = ["gtfs_app"]
 
@@ -176,15 +176,9 @@ FLAGS = {"pattern": "--pattern", "route": "--route", "date": "--date", "start": 
          "zone_half_width_m": "--zone-half-width", "out": "--out", "all": "--all"}
 
 
-@contextmanager
-def _flags() -> Iterator[None]:
+def _flags() -> AbstractContextManager[None]:
     """Word the library's errors that name a setting with the flag that sets it."""
-    try:
-        yield
-    except SafestopError as exc:
-        if exc.field is None and not exc.mentions:
-            raise
-        raise ConfigError(exc.worded(FLAGS)) from None
+    return worded_with(FLAGS)
 
 
 def _iso(day: str) -> str:
