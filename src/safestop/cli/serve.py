@@ -185,7 +185,8 @@ def build_routes(scenarios: list[str], shapes: list[str], policy: str, horizon: 
     with _flags():
         for name, shape_spec in zip(names, found, strict=True):
             sc = load_scenario(name)
-            shape = load_shape(shape_spec, sc.route.loop_length_m) if shape_spec is not None else None
+            label = sc.timetable.trips[0].label if sc.timetable.trips else ""
+            shape = load_shape(shape_spec, sc.route.loop_length_m, label) if shape_spec is not None else None
             routes.append(Route.build(sc, shape, policy, horizon))
     if len({r.name for r in routes}) != len(routes):
         raise ConfigError("--scenario: two routes have the same name; give each scenario its own `name`")

@@ -191,8 +191,8 @@ class AdvisoryService:
         self._block_vehicle: dict[tuple[int, int], str] = {}  # (route index, bus) -> vehicle id
         self._trips: dict[str, int] = {}
         for i, r in enumerate(routes):
-            for tid in r.estimator.trip_ids:
-                self._trips[tid] = i
+            for tid in r.estimator.trip_index:
+                self._trips.setdefault(tid, i)
         self._route_names = {r.name: i for i, r in enumerate(routes)}
         self.last_tick_s: int | None = None
         self.version = 0  # bumped whenever advice changes (the event stream waits on it)

@@ -35,7 +35,7 @@ from safestop.serve.adapter import DWELL, MOVE, expected_alighting_share
 from safestop.serve.feed import VehicleReport
 from safestop.serve.geometry import RouteShape
 
-__all__ = ["GPS_TOLERANCE_M", "MAX_OFF_ROUTE_M", "Rejected", "RouteEstimator", "Track"]
+__all__ = ["GPS_TOLERANCE_M", "MAX_OFF_ROUTE_M", "Rejected", "RouteEstimator", "Track", "trip_index"]
 
 MAX_OFF_ROUTE_M = 100.0
 """A GPS position farther than this from the route's shape is not this route's bus: skipped."""
@@ -93,6 +93,22 @@ class _Queue:
     departure_t_s: int = -1
 
 
+def trip_index(trip_ids: list[str]) -> dict[str, int]:
+    """The scenario trip each GTFS ``trip_id`` a vehicle may report is on.
+
+    A trip's own id, and for a cycle of an out-and-back route (``gtfs import`` labels it
+    ``OUTBOUND+INBOUND``) each direction's trip_id too: an agency's vehicles report the static
+    feed's trip they run, the outbound one on the way out and the inbound one on the way back. A
+    whole label wins over a part of another, and the first cycle over a later one with the same part.
+    """
+    index = {tid: n for n, tid in enumerate(trip_ids)}
+    for n, tid in enumerate(trip_ids):
+        for part in tid.split("+") if "+" in tid else ():
+            if part:
+                index.setdefault(part, n)
+    return index
+
+
 @dataclass
 class RouteEstimator:
     """Tracks of one route's buses and its stop queues, in scenario seconds."""
@@ -109,7 +125,7 @@ class RouteEstimator:
     def __post_init__(self) -> None:
         m = self.model
         self.n_stops = m.n_stops
-        self.trip_index = {tid: n for n, tid in enumerate(self.trip_ids)}
+        self.trip_index = trip_index(self.trip_ids)
         self.queues = [_Queue() for _ in range(m.n_stops)]
         self._cum: list[list[float]] = [[] for _ in range(m.n_stops)]
         tt = m.timetable

@@ -2,7 +2,8 @@
 
 A scenario places its stops by distance along the loop only; the service needs the loop on the
 map to read GPS positions. The shape comes from a file (a GeoJSON ``LineString``, a CSV of
-``lat,lon`` rows, or a GTFS feed's ``shapes.txt`` given as ``FEED.zip#SHAPE_ID``), or, for a
+``lat,lon`` rows, or a GTFS feed's ``shapes.txt`` given as ``FEED.zip#SHAPE_ID``, several joined,
+or the shapes of the scenario's first trip), or, for a
 scenario without one (the built-in ``bellaire``), a circle of the loop's length, so that the
 simulated feeds of ``safestop replay`` have coordinates to carry. Distances along the shape are
 scaled to the scenario's loop length, so the shape's stops land where the scenario puts them.
@@ -166,18 +167,19 @@ def _xy(lat: Floats, lon: Floats, lat0: float, lon0: float) -> Floats:
     return np.column_stack([x, y])
 
 
-def load_shape(spec: str | None, loop_m: float) -> RouteShape:
-    """The shape named by ``spec`` (GeoJSON, CSV or ``FEED.zip#SHAPE_ID``), or the synthetic circle."""
+def load_shape(spec: str | None, loop_m: float, trip_label: str = "") -> RouteShape:
+    """The shape named by ``spec``, or the synthetic circle.
+
+    ``spec``: a GeoJSON or CSV file; ``FEED.zip#SHAPE_ID`` (``shapes.txt``), or several shape ids
+    joined by ``+``, drawn one after the other (an out-and-back cycle: the outbound trip's shape,
+    then the inbound one's); or ``FEED.zip`` alone: the shapes of the trips in ``trip_label`` (the
+    scenario's first trip, as ``gtfs import`` labels it: its trip_id, ``OUTBOUND+INBOUND`` for a
+    cycle), the shape ``gtfs import`` placed the stops on.
+    """
     if spec is None:
         return RouteShape.circle(loop_m)
-    if "#" in spec:
-        from safestop.gtfs.feed import load_feed
-
-        feed_path, shape_id = spec.split("#", 1)
-        pts = load_feed(feed_path).shape_points(shape_id)
-        if pts is None:
-            raise FieldError("shape", f": feed {feed_path} has no shape {shape_id!r}")
-        return RouteShape.from_points(pts[0], pts[1], loop_m)
+    if "#" in spec or spec.lower().endswith(".zip"):
+        return _feed_shape(spec, loop_m, trip_label)
     path = Path(spec)
     if not path.is_file():
         raise FieldError("shape", f": no such file {spec}")
@@ -201,3 +203,32 @@ def load_shape(spec: str | None, loop_m: float) -> RouteShape:
     if latlon.ndim != 2:
         raise FieldError("shape", f": {spec} holds no lat,lon rows")
     return RouteShape.from_points(latlon[:, 0], latlon[:, 1], loop_m)
+
+
+def _feed_shape(spec: str, loop_m: float, trip_label: str) -> RouteShape:
+    """``FEED.zip#SHAPE_ID[+SHAPE_ID...]``, or ``FEED.zip``: the shapes of ``trip_label``'s trips, joined."""
+    from safestop.gtfs.feed import load_feed
+
+    feed_path, _, ids = spec.partition("#")
+    if not Path(feed_path).is_file():
+        raise FieldError("shape", f": no such feed {feed_path}")
+    feed = load_feed(feed_path)
+    if ids:
+        shape_ids = ids.split("+")
+    else:
+        trips = feed.trips.set_index(feed.trips["trip_id"].astype(str))
+        parts = [t for t in trip_label.split("+") if t]
+        missing = [t for t in parts if t not in trips.index or "shape_id" not in trips]
+        if not parts or missing:
+            raise FieldError("shape", f": feed {feed_path} has no trip {(missing or [trip_label])[0]!r} (the "
+                                      "scenario's first trip) to take the shape of; name it FEED.zip#SHAPE_ID")
+        shape_ids = [str(trips.at[t, "shape_id"]) for t in parts]
+    pieces = []
+    for shape_id in shape_ids:
+        pts = feed.shape_points(shape_id)
+        if pts is None:
+            raise FieldError("shape", f": feed {feed_path} has no shape {shape_id!r}")
+        pieces.append(pts)
+    lat = np.concatenate([p[0] for p in pieces])
+    lon = np.concatenate([p[1] for p in pieces])
+    return RouteShape.from_points(lat, lon, loop_m)
