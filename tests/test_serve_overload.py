@@ -1,0 +1,102 @@
+"""A service that cannot keep up sheds work with a counted reason, stays answerable, and catches up.
+
+Over HTTP on 127.0.0.1: a service whose every decision is slowed to 0.6 s (the controller on a
+starved machine, made deterministic) gets, from an independent client, one report a second from
+each of four buses (four requests a second, each sent whatever the answers before it), 2.4 s of
+decisions a second. The test is bounded: 5 s of sending, every answer waited for at most 20 s.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import httpx
+import pytest
+
+import safestop.serve.engine as engine
+from safestop.model.builtin import builtin_scenario
+from safestop.serve.app import create_app, running_server
+from safestop.serve.engine import AdvisoryService, Route
+from safestop.serve.feed import VehicleReport, encode_feed
+from serve_support import PB
+
+SLOW_S = 0.6
+BUSES = 4
+SEND_S = 5.0
+
+
+def _decisions(service: AdvisoryService) -> float:
+    hist = [m for m in service.registry.collect() if m.name == "safestop_decision_seconds"][0]
+    return float([s.value for s in hist.samples if s.name.endswith("_count")][0])
+
+
+def test_behind_the_service_sheds_reports_with_a_counted_reason_answers_health_and_catches_up(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    route = Route.build(builtin_scenario("bellaire-4bus"), None, "lookahead", 5)
+    epoch = math.floor(time.time()) - 100
+    service = AdvisoryService([route], epoch_s=epoch)
+    real = engine.decide_bus
+
+    def slow_decide_bus(*args: Any) -> Any:
+        time.sleep(SLOW_S)  # the event loop's thread is busy, as with a decision on a starved core
+        return real(*args)
+
+    monkeypatch.setattr(engine, "decide_bus", slow_decide_bus)
+    trips = [route.estimator.trip_ids[route.model.timetable.trip_of(h, 0)] for h in range(BUSES)]
+
+    def message(bus: int, t_s: int) -> bytes:
+        lat, lon = route.estimator.shape.point_at(300.0 + 40 * bus + 5 * (t_s - 100))
+        return encode_feed([VehicleReport(f"v{bus}", trips[bus], None, epoch + t_s, lat, lon, None, 5.0)],
+                           epoch + t_s)
+
+    answers: list[tuple[int, int, float, dict[str, Any]]] = []
+    health: list[tuple[float, bool]] = []
+    done = threading.Event()
+    with running_server(create_app(service)) as url, httpx.Client(base_url=url, timeout=20.0) as probe:
+
+        def post(bus: int, t_s: int) -> None:
+            sent = time.monotonic()
+            with httpx.Client(base_url=url, timeout=20.0) as client:
+                resp = client.post("/v1/vehicle-positions", content=message(bus, t_s), headers=PB)
+            answers.append((resp.status_code, t_s, time.monotonic() - sent, resp.json()))
+
+        def watch() -> None:
+            while not done.is_set():
+                started = time.monotonic()
+                got = probe.get("/healthz")
+                health.append((time.monotonic() - started, bool(got.json()["behind"])))
+                done.wait(0.25)
+
+        watcher = threading.Thread(target=watch, daemon=True)
+        watcher.start()
+        start = time.monotonic()
+        with ThreadPoolExecutor(max_workers=32) as pool:
+            k = 0
+            while time.monotonic() - start < SEND_S:
+                t_s = math.floor(time.time()) - epoch
+                pool.submit(post, k % BUSES, t_s)
+                k += 1
+                time.sleep(1.0 / BUSES)
+        drained = time.monotonic() - start - SEND_S
+        done.set()
+        watcher.join(timeout=5)
+        end = probe.get("/healthz").json()
+    sent = k
+    # every report answered, none refused for being late: each folded in and decided or shed
+    assert len(answers) == sent and all(status == 200 for status, *_ in answers)
+    assert all(a[3]["accepted"] == 1 and set(a[3]["rejected"]) <= {"shed"} for a in answers)
+    shed = sum(a[3]["rejected"].get("shed", 0) for a in answers)
+    advised = sum(len(a[3]["advice"]) for a in answers)
+    assert shed >= 3 and advised + shed == sent  # a report gets its advice or is shed, counted
+    assert end["rejected"]["shed"] >= shed and "out_of_order" not in end["rejected"]
+    assert _decisions(service) <= advised + BUSES  # no decision for a shed report: less work, not more
+    assert any(behind for _, behind in health)  # /healthz said so meanwhile
+    # never a spiral: without shedding the last answers would wait the whole backlog, 1.4 s more
+    # each second sent (7 s by the end); shed, no answer and no /healthz waits much over the shed age
+    bound = service.shed_report_age_s + 1.0
+    assert max(a[2] for a in answers) < bound and max(h[0] for h in health) < bound
+    assert drained < bound
