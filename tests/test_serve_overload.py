@@ -1,9 +1,9 @@
 """A service that cannot keep up sheds work with a counted reason, stays answerable, and catches up.
 
-Over HTTP on 127.0.0.1: a service whose every decision is slowed to 0.6 s (the controller on a
+Over HTTP on 127.0.0.1: a service whose every decision is slowed to 0.2 s (the controller on a
 starved machine, made deterministic) gets, from an independent client, one report a second from
-each of four buses (four requests a second, each sent whatever the answers before it), 2.4 s of
-decisions a second. The test is bounded: 5 s of sending, every answer waited for at most 20 s.
+each of twelve buses on three routes (twelve requests a second, each sent whatever the answers
+before it), 2.4 s of decisions a second. The test is bounded: 5 s of sending, every answer waited for at most 20 s.
 """
 
 from __future__ import annotations
@@ -19,13 +19,15 @@ import pytest
 
 import safestop.serve.engine as engine
 from safestop.model.builtin import builtin_scenario
+from safestop.model.scenario import Scenario
 from safestop.serve.app import create_app, running_server
 from safestop.serve.engine import AdvisoryService, Route
 from safestop.serve.feed import VehicleReport, encode_feed
 from serve_support import PB
 
-SLOW_S = 0.6
-BUSES = 4
+SLOW_S = 0.2
+ROUTES = 3
+BUSES = 4 * ROUTES
 SEND_S = 5.0
 
 
@@ -36,9 +38,10 @@ def _decisions(service: AdvisoryService) -> float:
 
 def test_behind_the_service_sheds_reports_with_a_counted_reason_answers_health_and_catches_up(
         monkeypatch: pytest.MonkeyPatch) -> None:
-    route = Route.build(builtin_scenario("bellaire-4bus"), None, "lookahead", 5)
+    base = builtin_scenario("bellaire-4bus").model_dump()
+    routes = [Route.build(Scenario.from_dict({**base, "name": f"r{i}"}), None, "lookahead", 5) for i in range(ROUTES)]
     epoch = math.floor(time.time()) - 100
-    service = AdvisoryService([route], epoch_s=epoch)
+    service = AdvisoryService(routes, epoch_s=epoch)
     real = engine.decide_bus
 
     def slow_decide_bus(*args: Any) -> Any:
@@ -46,12 +49,11 @@ def test_behind_the_service_sheds_reports_with_a_counted_reason_answers_health_a
         return real(*args)
 
     monkeypatch.setattr(engine, "decide_bus", slow_decide_bus)
-    trips = [route.estimator.trip_ids[route.model.timetable.trip_of(h, 0)] for h in range(BUSES)]
-
     def message(bus: int, t_s: int) -> bytes:
-        lat, lon = route.estimator.shape.point_at(300.0 + 40 * bus + 5 * (t_s - 100))
-        return encode_feed([VehicleReport(f"v{bus}", trips[bus], None, epoch + t_s, lat, lon, None, 5.0)],
-                           epoch + t_s)
+        route, h = routes[bus // 4], bus % 4
+        trip = route.estimator.trip_ids[route.model.timetable.trip_of(h, 0)]
+        lat, lon = route.estimator.shape.point_at(300.0 + 40 * h + 5 * (t_s - 100))
+        return encode_feed([VehicleReport(f"v{bus}", trip, None, epoch + t_s, lat, lon, None, 5.0)], epoch + t_s)
 
     answers: list[tuple[int, int, float, dict[str, Any]]] = []
     health: list[tuple[float, bool]] = []
@@ -74,7 +76,7 @@ def test_behind_the_service_sheds_reports_with_a_counted_reason_answers_health_a
         watcher = threading.Thread(target=watch, daemon=True)
         watcher.start()
         start = time.monotonic()
-        with ThreadPoolExecutor(max_workers=32) as pool:
+        with ThreadPoolExecutor(max_workers=64) as pool:
             k = 0
             while time.monotonic() - start < SEND_S:
                 t_s = math.floor(time.time()) - epoch
@@ -96,7 +98,27 @@ def test_behind_the_service_sheds_reports_with_a_counted_reason_answers_health_a
     assert _decisions(service) <= advised + BUSES  # no decision for a shed report: less work, not more
     assert any(behind for _, behind in health)  # /healthz said so meanwhile
     # never a spiral: without shedding the last answers would wait the whole backlog, 1.4 s more
-    # each second sent (7 s by the end); shed, no answer and no /healthz waits much over the shed age
-    bound = service.shed_report_age_s + 1.0
-    assert max(a[2] for a in answers) < bound and max(h[0] for h in health) < bound
-    assert drained < bound
+    # each second sent (7 s by the end); shed, no answer waits much over the shed age (plus the
+    # feed's whole-second timestamps and a body's decisions)
+    bound = service.shed_report_age_s + 2.0
+    assert max(a[2] for a in answers) < bound and drained < bound
+    # and /healthz goes between two bodies, not after the queue: it waits for a body's decisions or
+    # so (0.2 s here), not for the 3 s and more of the backlog
+    assert max(h[0] for h in health) < 1.0
+
+
+def test_while_feed_bodies_wait_their_turn_the_tick_refreshes_no_bus() -> None:
+    """Their buses only look silent: refreshing them would be the work that makes falling behind worse."""
+    route = Route.build(builtin_scenario("bellaire-4bus"), None, "lookahead", 5)
+    clock = {"now": 1_767_225_600 + 100.5}
+    service = AdvisoryService([route], epoch_s=1_767_225_600, wall_clock=lambda: clock["now"])
+    trip = route.estimator.trip_ids[0]
+    lat, lon = route.estimator.shape.point_at(300.0)
+    service.ingest(clock["now"], [VehicleReport("v0", trip, None, 1_767_225_700, lat, lon, None, 5.0)], 0.0)
+    for t, waiting, refreshed in ((103, 1, False), (104, 0, True)):
+        clock["now"] = 1_767_225_600 + t + 0.5
+        service.bodies_waiting = waiting
+        shed = service.rejected["shed"]
+        service.tick_route(0, service.start_tick() or t)
+        assert (route.advice[0]["t_s"] == t) is refreshed
+        assert service.rejected["shed"] - shed == (0 if refreshed else 1)

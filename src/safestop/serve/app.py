@@ -17,6 +17,7 @@ import math
 import os
 import threading
 import time
+import weakref
 from collections.abc import AsyncIterator, Iterator
 from dataclasses import dataclass
 from importlib import resources
@@ -195,6 +196,12 @@ def create_app(service: AdvisoryService, options: ServeOptions | None = None) ->
 
     app.openapi = openapi  # type: ignore[method-assign]  # FastAPI's documented way to extend the schema
 
+    turns: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, asyncio.Lock] = weakref.WeakKeyDictionary()
+
+    def ingest_turn() -> asyncio.Lock:
+        """The lock feed bodies take turns on (one a loop: an app may be served by more than one in tests)."""
+        return turns.setdefault(asyncio.get_running_loop(), asyncio.Lock())
+
     def check_token(request: Request) -> None:
         if opts.token is None:
             return
@@ -239,10 +246,23 @@ def create_app(service: AdvisoryService, options: ServeOptions | None = None) ->
         check_token(request)
         body = await read_body(request)
         ctype = request.headers.get("content-type", "application/x-protobuf")
+        # One feed body at a time, in the order they came (the lock is fair), each after a turn of the
+        # event loop: its decisions hold the loop, so while bodies queue up (behind) the reads waiting
+        # meanwhile (/healthz, the page) go between two bodies, not after the whole queue.
+        service.bodies_waiting += 1  # while any wait, the tick refreshes no silent bus (engine.tick_route)
+        waiting = True
         try:
-            result = service.ingest_body(body, ctype, opts.max_body_bytes, arrived)
-        except FeedDecodeError as exc:
-            raise HTTPException(exc.status, str(exc)) from None
+            async with ingest_turn():
+                await asyncio.sleep(0)
+                service.bodies_waiting -= 1
+                waiting = False
+                try:
+                    result = service.ingest_body(body, ctype, opts.max_body_bytes, arrived)
+                except FeedDecodeError as exc:
+                    raise HTTPException(exc.status, str(exc)) from None
+        finally:
+            if waiting:  # cancelled in the queue (the client went away)
+                service.bodies_waiting -= 1
         if opts.record and opts.data_dir is not None and result.accepted:
             _record(opts.data_dir, body, ctype)
         return JSONResponse(result.to_json(), status_code=result.status)

@@ -168,6 +168,7 @@ class AdvisoryService:
         self.shed_lag_s, self.shed_report_age_s, self.max_refresh_per_tick = 0.5, 3.0, 200
         self.behind = False
         self._tick_late = False
+        self.bodies_waiting = 0  # feed bodies queued for their turn (the app counts them): reports not yet heard
         # how far behind its own pace a route's pushed feed arrives: a message's lag (service time
         # minus its header's) over the least lag of the route's last minute; a backlog of requests
         # grows it, a feed that is always 30 s old does not; backlog_s is the largest over the routes
@@ -599,7 +600,8 @@ class AdvisoryService:
         late, gets its advice from them: reports arriving late make no extra work) and whose last
         report is not stale (a stale bus keeps its last advice, shown stale), the oldest advice
         first, at most :attr:`max_refresh_per_tick` over all routes a tick and none while the
-        service is behind; what is left is counted as ``shed``.
+        service is behind or feed bodies wait their turn (:attr:`bodies_waiting`: their buses only
+        look silent); what is left is counted as ``shed``.
         """
         route = self.routes[index]
         due = [h for h, a in route.advice.items() if a["t_s"] <= t_now - self.refresh_s]
@@ -608,7 +610,8 @@ class AdvisoryService:
             due = sorted((h for h in due if now - route.advice[h]["state"]["report_timestamp"] <= self.stale_s
                           and now - route.heard.get(h, -math.inf) >= self.refresh_s),
                          key=lambda h: route.advice[h]["t_s"])
-            budget = 0 if self.behind else (self._refresh_budget or 0)
+            # behind, or with bodies waiting their turn (whose buses only look silent), refresh none
+            budget = 0 if self.behind or self.bodies_waiting else (self._refresh_budget or 0)
             if len(due) > budget:
                 self.reject("shed", len(due) - budget)
                 due = due[:budget]
