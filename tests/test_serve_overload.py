@@ -122,3 +122,26 @@ def test_while_feed_bodies_wait_their_turn_the_tick_refreshes_no_bus() -> None:
         service.tick_route(0, service.start_tick() or t)
         assert (route.advice[0]["t_s"] == t) is refreshed
         assert service.rejected["shed"] - shed == (0 if refreshed else 1)
+
+
+def test_a_report_overtaken_in_the_queue_is_shed_and_out_of_order_otherwise() -> None:
+    """Two bodies of a route in the queue may be read the other way round; the older one is superseded."""
+    route = Route.build(builtin_scenario("bellaire-4bus"), None, "lookahead", 5)
+    epoch = 1_767_225_600
+    clock = {"now": epoch + 105.5}
+    service = AdvisoryService([route], epoch_s=epoch, wall_clock=lambda: clock["now"])
+    trip = route.estimator.trip_ids[0]
+
+    def at(t_s: int) -> list[VehicleReport]:
+        lat, lon = route.estimator.shape.point_at(300.0 + 5 * (t_s - 100))
+        return [VehicleReport("v0", trip, None, epoch + t_s, lat, lon, None, 5.0)]
+
+    assert service.ingest(epoch + 105, at(105), 0.0).accepted == 1
+    service.bodies_waiting = 2  # bodies queue up: the one of second 104 came in after 105's
+    got = service.ingest(epoch + 104, at(104), 0.0)
+    assert got.accepted == 0 and got.rejected == {"shed": 1} and got.status == 200
+    service.bodies_waiting = 0  # no queue, not behind: the feed itself sent it late
+    got = service.ingest(epoch + 103, at(103), 0.0)
+    assert got.rejected == {"out_of_order": 1}
+    assert service.rejected["shed"] == 1 and service.rejected["out_of_order"] == 1
+    assert route.estimator.tracks[0].t_s == 105

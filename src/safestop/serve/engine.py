@@ -286,10 +286,15 @@ class AdvisoryService:
             try:
                 ri, bus, t_s = self._fold(rep, header_ts, now)
             except Rejected as exc:
-                self.reject(exc.reason)
-                result.rejected[exc.reason] += 1
-                if exc.reason in ("unknown_vehicle", "unknown_trip"):
-                    self._note_unknown(rep, exc.reason)
+                reason = exc.reason
+                if reason == "out_of_order" and (self.behind or self.bodies_waiting):
+                    # overtaken in the service's own queue by a newer report of the vehicle, folded in
+                    # already: superseded, shed (the feed did nothing wrong)
+                    reason = "shed"
+                self.reject(reason)
+                result.rejected[reason] += 1
+                if reason in ("unknown_vehicle", "unknown_trip"):
+                    self._note_unknown(rep, reason)
                 continue
             result.accepted += 1
             route = self.routes[ri]
