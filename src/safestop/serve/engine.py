@@ -168,6 +168,7 @@ class AdvisoryService:
         self.shed_lag_s, self.shed_report_age_s, self.max_refresh_per_tick = 0.5, 3.0, 200
         self.behind = False
         self._tick_late = False
+        self.bodies_waiting = 0  # feed bodies queued for their turn (the app counts them): reports not yet heard
         # how far behind its own pace a route's pushed feed arrives: a message's lag (service time
         # minus its header's) over the least lag of the route's last minute; a backlog of requests
         # grows it, a feed that is always 30 s old does not; backlog_s is the largest over the routes
@@ -191,8 +192,8 @@ class AdvisoryService:
         self._block_vehicle: dict[tuple[int, int], str] = {}  # (route index, bus) -> vehicle id
         self._trips: dict[str, int] = {}
         for i, r in enumerate(routes):
-            for tid in r.estimator.trip_ids:
-                self._trips[tid] = i
+            for tid in r.estimator.trip_index:
+                self._trips.setdefault(tid, i)
         self._route_names = {r.name: i for i, r in enumerate(routes)}
         self.last_tick_s: int | None = None
         self.version = 0  # bumped whenever advice changes (the event stream waits on it)
@@ -285,10 +286,15 @@ class AdvisoryService:
             try:
                 ri, bus, t_s = self._fold(rep, header_ts, now)
             except Rejected as exc:
-                self.reject(exc.reason)
-                result.rejected[exc.reason] += 1
-                if exc.reason in ("unknown_vehicle", "unknown_trip"):
-                    self._note_unknown(rep, exc.reason)
+                reason = exc.reason
+                if reason == "out_of_order" and (self.behind or self.bodies_waiting):
+                    # overtaken in the service's own queue by a newer report of the vehicle, folded in
+                    # already: superseded, shed (the feed did nothing wrong)
+                    reason = "shed"
+                self.reject(reason)
+                result.rejected[reason] += 1
+                if reason in ("unknown_vehicle", "unknown_trip"):
+                    self._note_unknown(rep, reason)
                 continue
             result.accepted += 1
             route = self.routes[ri]
@@ -599,7 +605,8 @@ class AdvisoryService:
         late, gets its advice from them: reports arriving late make no extra work) and whose last
         report is not stale (a stale bus keeps its last advice, shown stale), the oldest advice
         first, at most :attr:`max_refresh_per_tick` over all routes a tick and none while the
-        service is behind; what is left is counted as ``shed``.
+        service is behind or feed bodies wait their turn (:attr:`bodies_waiting`: their buses only
+        look silent); what is left is counted as ``shed``.
         """
         route = self.routes[index]
         due = [h for h, a in route.advice.items() if a["t_s"] <= t_now - self.refresh_s]
@@ -608,7 +615,8 @@ class AdvisoryService:
             due = sorted((h for h in due if now - route.advice[h]["state"]["report_timestamp"] <= self.stale_s
                           and now - route.heard.get(h, -math.inf) >= self.refresh_s),
                          key=lambda h: route.advice[h]["t_s"])
-            budget = 0 if self.behind else (self._refresh_budget or 0)
+            # behind, or with bodies waiting their turn (whose buses only look silent), refresh none
+            budget = 0 if self.behind or self.bodies_waiting else (self._refresh_budget or 0)
             if len(due) > budget:
                 self.reject("shed", len(due) - budget)
                 due = due[:budget]
