@@ -41,6 +41,7 @@ def test_the_holding_env_passes_gymnasiums_checker_and_pettingzoos_parallel_api_
     ("two-way", {}),
     ("self-coordinating", {}),
     ("schedule-holding", {}),
+    ("schedule-holding", {"measure_at": "arrival"}),
 ])
 def test_a_holding_rule_as_an_agent_gives_the_tables_of_simulate(rule, params):
     # the scenario as the rule runs it on every command (its virtual bus holds as its buses: issue 23)

@@ -36,7 +36,13 @@ from safestop.errors import ConfigError, FieldError
 from safestop.model.plant import DWELL, BusState, PlantModel, PlantState
 from safestop.model.scenario import Scenario
 from safestop.policies import Policy, make_policy
-from safestop.policies.holding import HoldingPolicy, NoControlPolicy, is_ready, predicted_arrival_s
+from safestop.policies.holding import (
+    HoldingPolicy,
+    NoControlPolicy,
+    ScheduleHoldingPolicy,
+    is_ready,
+    predicted_arrival_s,
+)
 from safestop.sim.results import RunResult
 
 __all__ = ["FEATURES", "BusHoldingEnv", "BusHoldingParallelEnv", "HoldingRuleAgent"]
@@ -65,6 +71,9 @@ class _Holding:
         # per stop, the last event there (its second and bus); per bus, its leader's at its stop
         self._last_arrival: dict[int, tuple[int, int]] = {}
         self.prev_arrival: dict[int, tuple[int, int] | None] = {}
+        # per stop, the last bus to arrive there as it arrived; per bus, its leader's at its stop
+        self._last_arrived: dict[int, BusState] = {}
+        self.leader_arrived: dict[int, BusState | None] = {}
         self._last_ready: dict[int, tuple[int, int]] = {}
         self.prev_ready: dict[int, tuple[int, int] | None] = {}
         self._visit: dict[int, tuple[int, int, int]] = {}
@@ -87,6 +96,8 @@ class _Holding:
                 self._seen[bus.index] = visit
                 self.prev_arrival[bus.index] = self._last_arrival.get(bus.stop)
                 self._last_arrival[bus.stop] = (bus.arrival_s, bus.index)
+                self.leader_arrived[bus.index] = self._last_arrived.get(bus.stop)
+                self._last_arrived[bus.stop] = bus.copy()
         due = []
         for bus in dwelling:
             visit = (bus.ordinal, bus.stop, bus.arrival_s)
@@ -397,6 +408,8 @@ class HoldingRuleAgent:
             return np.array([0.0])
         index = int(info["bus"])
         measure_at = self.policy.measure_at
+        if isinstance(self.policy, ScheduleHoldingPolicy) and measure_at == "arrival":
+            self.policy.note_leader(run.state.buses[index], run.leader_arrived.get(index))
         hold = self.policy.decide_hold(run.state, run.state.buses[index], run.event(index, measure_at),
                                        run.leader(index, measure_at))
         return np.array([hold])

@@ -637,11 +637,23 @@ class ScheduleHoldingPolicy(_SlackRule):
                 if self._seen_dev.get(bus.index) == visit:
                     continue
                 self._seen_dev[bus.index] = visit
-                virtual = self.virtual_schedule(bus)
-                dev = 0.0 if virtual is None else bus.arrival_s - virtual[0]
                 self._leader_dev[bus.index] = self._arrival_dev.get(bus.stop, 0.0)
-                self._arrival_dev[bus.stop] = dev
+                self._arrival_dev[bus.stop] = self.arrival_lateness_s(bus)
         return super().decide(state)
+
+    def arrival_lateness_s(self, bus: BusState) -> float:
+        """``e_a``: the bus's arrival at its stop minus the virtual schedule's (0 without a schedule)."""
+        virtual = self.virtual_schedule(bus)
+        return 0.0 if virtual is None else bus.arrival_s - virtual[0]
+
+    def note_leader(self, bus: BusState, leader: BusState | None) -> None:
+        """Record the arrival lateness of the bus before ``bus`` at its stop, for a caller that decides holds itself.
+
+        The arrival form weighs the leader's lateness at its arrival; :meth:`decide` records it every
+        second, and the holding env's rule agent, which sees only decisions, passes the leader as it
+        arrived (its state then, ``None`` for the first bus at the stop: lateness 0).
+        """
+        self._leader_dev[bus.index] = 0.0 if leader is None else self.arrival_lateness_s(leader)
 
     def beta_at(self, stop: int, t_s: int) -> float:
         """``beta``: the given one, or the stop's mean arrival rate over the boarding door's mean rate."""
