@@ -43,10 +43,12 @@ def test_the_digest_ignores_a_last_bit_and_sees_a_changed_position() -> None:
 # which name fields the scenario leaves unset), recorded with main's importer before issue 22 and re-recorded when
 # issue 23 added four fields: link_time_cv = 0.0 and close_doors_when_ready = false (the rules as before) and the
 # control points (control_stops, control_slack_s), which only the holding strategies read; with those four lines
-# left out every digest was the one recorded before. AtB 2950 p2 re-recorded on purpose: its one trip leaves the
-# depot for a stop 699 m on at the depot's own time (0 s), so the import spreads that stop's time by distance
-# (docs/gtfs.md, "Times"); no other loop has such a run. The same scenario gives the same tables: the plant and
-# the policies are the built-in scenarios' (the cases above).
+# left out every digest was the one recorded before. Re-recorded on purpose when the import began to spread every
+# 0 s run the route's pace needs more than the extra dwell for (docs/gtfs.md, "Times"; first only those out of the
+# depot, AtB 2950 p2): AtB 0371 p1, 0600 p2, 1010 p1, 1012 p1-p3, 2950 p1-p2, 3012 p1 and Cairns 112 p1 have such
+# runs inside their trips, the other loops none, and the loop guarantee was re-measured on those ten (docs/gtfs.md,
+# "The guarantee today"). The same scenario gives the same tables: the plant and the policies are the built-in
+# scenarios' (the cases above).
 LOOP_IMPORTS = json.loads((Path(__file__).parent / "data" / "gtfs-loop-imports.json").read_text())
 FEEDS = Path(__file__).parent / "data" / "gtfs"
 

@@ -384,3 +384,44 @@ def test_a_0_s_run_out_of_the_far_terminal_is_spread_over_the_stops_sharing_its_
     # a feed that gives the run its time is imported as before: no spreading
     plain = _import(tmp_path, "plain", blocks=True)
     assert not any("are spread by distance" in w for w in plain.warnings)
+
+
+def _shared_mid_time(feed: dict[str, list[list[object]]]) -> dict[str, list[list[object]]]:
+    """The feed with each outbound trip's third stop (Mid) given A's time: 800 m in 0 s inside the trip."""
+    rows = feed["stop_times.txt"]
+    for k, row in enumerate(rows[1:], start=1):
+        if str(row[0]).startswith("out") and row[4] == 3:
+            rows[k] = [row[0], rows[k - 1][2], rows[k - 1][2], row[3], row[4]]
+    return feed
+
+
+def test_a_0_s_run_inside_a_trip_is_spread_and_all_of_a_pattern_s_are_one_line(tmp_path: Path) -> None:
+    from safestop.cli.gtfs import FLAGS
+    from safestop.gtfs.scenario import Assumptions
+
+    path = write_feed(tmp_path / "mid.zip", _shared_mid_time(out_back_feed(blocks=True)))
+    imp = import_route(path, "R", date=DATE)
+    a, mid, far = 1, 2, 3  # the cycle: Home, A, Mid, Far, Mid, B
+    spread = [w for w in imp.warning_lines(FLAGS) if "spread by distance" in w]
+    assert spread == ["the schedule times the 800 m after stop 1 (Stop A (A)) 0 s on 3 of 3 trip(s) (e.g. "
+                      "out0+in0), where the route's median pace needs 120 s: every bus leaving on time would be "
+                      "late there, so the times of stop 2 are spread by distance over the 240 s the feed gives to "
+                      "stop 3, Stop F (F)"], imp.warnings
+    for trip in imp.scenario.timetable.trips or []:
+        # Mid is half-way from A to Far: half the 240 s the feed gives the two runs, the others untouched
+        assert trip.arrival_s[mid] == trip.departure_s[mid] == trip.departure_s[a] + 120
+        assert trip.arrival_s[far] == trip.departure_s[a] + 240 and trip.arrival_s[a] == trip.arrival_s[0] + 120
+    assert imp.scenario.timetable.run_times_s[:3] == [120, 120, 120]
+    # within the minute a late bus still counts as on time the 0 s run is the rounding, kept
+    lenient = import_route(path, "R", date=DATE, assumptions=Assumptions(extra_dwell_s=150))
+    assert not any("spread by distance" in w for w in lenient.warnings)
+    assert all(t.arrival_s[mid] == t.departure_s[a] for t in lenient.scenario.timetable.trips or [])
+    # a 0 s run out of the far terminal besides: one line for the pattern, naming both runs and the longest
+    both = write_feed(tmp_path / "both.zip", _shared_far_time(_shared_mid_time(out_back_feed(blocks=True))))
+    imp = import_route(both, "R", date=DATE)
+    spread = [w for w in imp.warning_lines(FLAGS) if "spread by distance" in w]
+    assert len(spread) == 1 and spread[0].startswith(
+        "the schedule times 2 runs 0 s that the route's median pace needs more than the extra dwell for (after "
+        "stops 1, 3 (the far terminal)): "), spread
+    assert all(t.arrival_s[mid] == t.departure_s[a] + 120 and t.arrival_s[far + 1] == t.departure_s[far] + 120
+               for t in imp.scenario.timetable.trips or [])

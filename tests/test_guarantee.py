@@ -134,15 +134,16 @@ def test_cairns_out_and_back_routes_hold_over_their_day(route: str) -> None:
 
 
 @pytest.mark.slow
-def test_atb_2940s_0_s_run_out_of_the_far_terminal_is_spread() -> None:
-    # The feed gives Kvisteroe, 1,018 m after the far terminal Hofles, Hofles' departure time: the
-    # import spreads it (docs/gtfs.md, "Times"), and the 2.9 % [1.4, 4.4] more passenger-seconds it
-    # cost lookahead there are gone; what is left (0.5 % [0.3, 0.6]) is the feed's 0 s runs inside the
-    # inbound trip, which the import keeps ("The guarantee today", out-and-back routes).
+def test_atb_2940s_0_s_runs_are_spread_and_it_holds() -> None:
+    # The feed gives Kvisteroe, 1,018 m after the far terminal Hofles, Hofles' departure time, and
+    # inside the trips 0 s to runs of up to 1,507 m: the import spreads them (docs/gtfs.md, "Times").
+    # Spread out of the far terminal only, lookahead waited 0.5 % [0.3, 0.6] more passenger-seconds
+    # (2.9 % [1.4, 4.4] with none spread): level 1.5 where a late baseline drives at 2.
     imp = import_route(ATB, "2940")
-    spread = [w for w in imp.warnings if "are spread by distance" in w]
-    assert len(spread) == 1 and spread[0].startswith("the schedule times the 1018 m after stop 17 (Hofles")
+    spread = [w for w in imp.warnings if "spread by distance" in w]
+    assert len(spread) == 1 and spread[0].startswith("the schedule times 7 runs 0 s"), spread
     trip = (imp.scenario.timetable.trips or [])[0]
     assert trip.departure_s[17] < trip.arrival_s[18] < trip.arrival_s[19]
+    assert trip.departure_s[24] < trip.arrival_s[25] < trip.arrival_s[26] < trip.arrival_s[27]
     v = check(imp.scenario, seeds=3)
-    assert v.never_served_hold and v.difference_pct[0] < 1.0, v
+    assert v.holds, v

@@ -49,7 +49,7 @@ from safestop.gtfs.scenario import (
     iso_date,
     mark_assumed,
     scenario_data,
-    spread_terminal_runs,
+    spread_zero_runs,
 )
 from safestop.model.scenario import Scenario
 
@@ -362,10 +362,11 @@ def import_route(
     if interpolated:
         notes.append(f"{interpolated} blank stop times interpolated by distance between timepoints")
     terminals = [] if far is None else [kept.index(far)]
-    times, spread = spread_terminal_runs(times, positions.tolist(), dist.loop_length_m, [0, *terminals],
-                                         a.extra_dwell_s, [t.trip_id for t in trips])
+    times, spread = spread_zero_runs(times, positions.tolist(), dist.loop_length_m, a.extra_dwell_s,
+                                     [t.trip_id for t in trips])
     names = [f"{fd.stop_name(pat.stop_ids[k])} ({pat.stop_ids[k]})" for k in kept]
-    date_warnings += [_spread_warning(run, names, len(trips), run.stop in terminals) for run in spread]
+    if spread:
+        date_warnings.append(_spread_warning(spread, names, len(trips), terminals))
     origin = int(min(arr[0] for arr, _, _ in times))
     buses, trip_bus, buses_from = _assign_buses(trips, times)
     data, more_notes, warnings = scenario_data(fd, route_id, label, day, pat, kept, positions, dist, trips, times,
@@ -505,16 +506,30 @@ def _trip_times(trips: list[TripTimes], along: np.ndarray,
     return out, filled
 
 
-def _spread_warning(run: SpreadRun, names: list[str], n_trips: int, far: bool) -> str:
-    """Say which run out of a terminal had its time spread, and over what (docs/gtfs.md, "Times")."""
-    where = "the far terminal" if far else "the depot"
+def _spread_warning(spread: list[SpreadRun], names: list[str], n_trips: int, terminals: list[int]) -> str:
+    """Say which 0 s runs had their times spread, and over what: one line a pattern (docs/gtfs.md, "Times")."""
+    def role(k: int) -> str:
+        return "the depot" if k == 0 else "the far terminal" if k in terminals else ""
+
+    def stop(k: int) -> str:
+        return f"stop {k} ({names[k]}{', ' + role(k) if role(k) else ''})"
+
+    def one(run: SpreadRun) -> str:
+        return (f"the {run.gap_m:.0f} m after {stop(run.stop)} 0 s on {len(run.trips)} of {n_trips} trip(s) (e.g. "
+                f"{run.trips[0]}), where the route's median pace needs {run.needed_s:.0f} s")
+
+    run = spread[0] if len(spread) == 1 else max(spread, key=lambda r: (r.needed_s, -r.stop))
     to = f"stop {run.until}, {names[run.until]}" if run.until < len(names) else "the trip's end"
     between = ("stop " + str(run.stop + 1) if run.until == run.stop + 2
                else f"stops {run.stop + 1} to {run.until - 1}")
-    return (f"the schedule times the {run.gap_m:.0f} m after stop {run.stop} ({names[run.stop]}, {where}) "
-            f"0 s on {len(run.trips)} of {n_trips} trip(s) (e.g. {run.trips[0]}), where the route's median pace "
-            f"needs {run.needed_s:.0f} s: every bus leaving on time would be late there, so the times of {between} "
-            f"are spread by distance over the {run.spread_s} s the feed gives to {to}")
+    spread_how = f"the times of {between} are spread by distance over the {run.spread_s} s the feed gives to {to}"
+    if len(spread) == 1:
+        return (f"the schedule times {one(run)}: every bus leaving on time would be late there, so {spread_how}")
+    after = ", ".join(f"{r.stop}{f' ({role(r.stop)})' if role(r.stop) else ''}" for r in spread)
+    return (f"the schedule times {len(spread)} runs 0 s that the route's median pace needs more than the extra dwell "
+            f"for (after stops {after}): every bus leaving on time would be late there, so the times of the stops "
+            f"sharing the previous stop's time are spread by distance up to the first stop the feed times later; "
+            f"the longest, {one(run)}: {spread_how}")
 
 
 def _assign_buses(trips: list[TripTimes],

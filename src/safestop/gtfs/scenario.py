@@ -38,7 +38,7 @@ __all__ = [
     "SpreadRun",
     "median_running_s",
     "segment_speeds",
-    "spread_terminal_runs",
+    "spread_zero_runs",
 ]
 
 TripSchedule = tuple[list[int], list[int], int]
@@ -142,36 +142,36 @@ def median_running_s(times: list[TripSchedule]) -> float:
 
 @dataclass(frozen=True)
 class SpreadRun:
-    """A run out of a terminal the schedule times too short, and its time spread (:func:`spread_terminal_runs`)."""
+    """A run the schedule times 0 s that the route's pace cannot cover in time, spread (:func:`spread_zero_runs`)."""
 
     stop: int
-    """The terminal (scenario stop index) the run leaves."""
+    """The stop (scenario stop index) the run leaves."""
     gap_m: float
     needed_s: float
     """The run at the pattern's median pace."""
     until: int
-    """The first stop after it whose time the feed gives later than the terminal's departure (n: the trip's end)."""
+    """The first stop after it whose time the feed gives later than the stop's departure (n: the trip's end)."""
     spread_s: int
-    """The time from the terminal's departure to that stop, spread by distance over the stops before it."""
+    """The time from the stop's departure to that stop, spread by distance over the stops before it (first trip)."""
     trips: list[str]
     """The trips whose times were spread."""
 
 
-def spread_terminal_runs(times: list[TripSchedule], positions_m: list[float], loop_m: float,
-                         terminals: list[int], late_s: float,
-                         labels: list[str]) -> tuple[list[TripSchedule], list[SpreadRun]]:
-    """Spread the time of an implausible 0 s run out of a terminal over the stops that share its time.
+def spread_zero_runs(times: list[TripSchedule], positions_m: list[float], loop_m: float, late_s: float,
+                     labels: list[str]) -> tuple[list[TripSchedule], list[SpreadRun]]:
+    """Spread the time of every implausible 0 s run over the stops that share its time.
 
-    A bus leaves a terminal (the depot, an out-and-back cycle's far terminal) at its scheduled
-    departure, having waited its layover there, so the run to the next stop decides whether it is on
-    time there, on every trip. GTFS times are often to the minute, and a feed may give the next stop
-    the terminal's own time (AtB 2940: 1,018 m in 0 s). Such a run is implausible when the pattern's
-    median pace (loop length over :func:`median_running_s`) needs more than ``late_s`` for it (the
-    extra dwell: how late a bus may be and still count as on time); a shorter one is the minute's
-    rounding and is left as the feed gives it. For such a trip the stops that share the terminal's
-    departure time are given times by distance up to the first stop the feed times later (as GTFS
-    consumers interpolate stops that share a time); a later departure the feed gives one of them is
-    kept. Returns the trips' times and each spread run (one entry a terminal).
+    GTFS times are often to the minute, and a feed may give a stop the previous stop's own time
+    for a run no bus drives in the minute (AtB 2940: 1,018 m in 0 s out of the far terminal, 1,507 m
+    inside its inbound trip). A bus that leaves the previous stop on time is then late there, on
+    every trip. Such a run is implausible when the pattern's median pace (loop length over
+    :func:`median_running_s`) needs more than ``late_s`` for it (the extra dwell: how late a bus may
+    be and still count as on time); a shorter one is the minute's rounding and is left as the feed
+    gives it. For such a run the stops that share the departure time are given times by distance up
+    to the first stop the feed times later (as GTFS consumers interpolate stops that share a time);
+    a later departure the feed gives one of them is kept. The stops are taken in order, so a run
+    already spread is not looked at again. Returns the trips' times and each spread run (one entry
+    a segment, in stop order).
     """
     pace = loop_m / median_running_s(times) if times else 0.0
     n = len(positions_m)
@@ -180,7 +180,7 @@ def spread_terminal_runs(times: list[TripSchedule], positions_m: list[float], lo
     found: dict[int, SpreadRun] = {}
     for (arr, dep, end), label in zip(times, labels, strict=True):
         arr, dep = list(arr), list(dep)
-        for k in terminals:
+        for k in range(n):
             run = (arr[k + 1] if k + 1 < n else end) - dep[k]
             gap = where[k + 1] - where[k]
             if run > 0 or pace <= 0 or gap / pace - run <= late_s:
@@ -190,7 +190,7 @@ def spread_terminal_runs(times: list[TripSchedule], positions_m: list[float], lo
                 continue
             total = (arr[j] if j < n else end) - dep[k]
             for i in range(k + 1, j):
-                t = dep[k] + int(round(total * (where[i] - where[k]) / (where[j] - where[k])))
+                t = max(dep[k] + int(round(total * (where[i] - where[k]) / (where[j] - where[k]))), dep[i - 1])
                 arr[i], dep[i] = t, max(t, dep[i])
             if k in found:
                 found[k].trips.append(label)
