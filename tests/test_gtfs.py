@@ -204,12 +204,27 @@ def test_scheduled_times_equal_stop_times(which: str, request) -> None:
     assert [t.label for t in trips] == list(imp.trip_ids) == expected_ids
     origin = clock(rows_by_trip[expected_ids[0]][0]["arrival_time"])
     assert imp.clock_origin_s == origin
+    where = [s.position_m for s in imp.scenario.route.stops] + [imp.scenario.route.loop_length_m]
+    spread = 0
     for trip in trips:
         rows = rows_by_trip[trip.label]
         kept = served_rows(rows)
-        assert [origin + a for a in trip.arrival_s] == [clock(r["arrival_time"]) for r in kept]
-        assert [origin + d for d in trip.departure_s] == [clock(r["departure_time"]) for r in kept]
-        assert origin + trip.end_s == clock(rows[-1]["arrival_time"])
+        arr, dep = [clock(r["arrival_time"]) for r in kept], [clock(r["departure_time"]) for r in kept]
+        arr.append(clock(rows[-1]["arrival_time"]))
+        got_arr, got_dep = [origin + a for a in trip.arrival_s], [origin + d for d in trip.departure_s]
+        assert origin + trip.end_s == arr[-1]
+        # the feed's times, but where a 0 s run the route's pace cannot cover in a minute was spread
+        # ("Times"): a stop sharing the time of the last stop k kept, by distance up to the next one j kept
+        same = [got_arr[i] == arr[i] and got_dep[i] == dep[i] for i in range(len(kept))] + [True]
+        for i in (i for i in range(len(kept)) if not same[i]):
+            k = max(m for m in range(i) if same[m])
+            j = min(m for m in range(i + 1, len(same)) if same[m])
+            assert arr[i] == dep[k] and dep[i] == dep[k]
+            assert got_arr[i] == got_dep[i] == dep[k] + round((arr[j] - dep[k]) * (where[i] - where[k])
+                                                              / (where[j] - where[k]))
+            spread += 1
+    # Cairns 112 gives the 633 m after stop 5 0 s on some trips; AtB 0600 p1 has no such run
+    assert (spread > 0) == (which == "cairns") and (spread > 0) == any("spread by distance" in w for w in imp.warnings)
     tt = build_timetable(imp.scenario)
     assert tt.arrival_s.tolist() == [t.arrival_s for t in trips]
     assert tt.departure_s.tolist() == [t.departure_s for t in trips]
@@ -633,8 +648,9 @@ def test_speed_grid_fits_the_fastest_timed_segment(cairns: GtfsImport, atb: Gtfs
     # AtB 600 times 2166 m in 4 min (9.0 m/s, twice its mean speed); level 1 there is that pace, so
     # the paper's grid (to 2) has room on every segment.
     assert atb.scenario.speed.max_level == 2.0 and cairns.scenario.speed.max_level == 2.0
-    # Cairns 112 times three segments in 0 s (same minute at both stops): the user is told.
-    assert any(n.startswith("3 of 19 segments are scheduled faster than the top speed") for n in cairns.notes)
+    # Cairns 112 times three segments in 0 s (same minute at both stops): the import spreads the 633 m
+    # after stop 5, which its pace needs more than a minute for ("Times"), and tells the user of the two kept.
+    assert any(n.startswith("2 of 19 segments are scheduled faster than the top speed") for n in cairns.notes)
 
 
 @pytest.mark.parametrize("level_step, max_level, factor_mps", [
