@@ -59,7 +59,11 @@ def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def _trip_parts() -> list[tuple[str, str]]:
     sc = load_scenario(str(SCENARIO))
-    return [tuple(t.label.split("+")) for t in sc.timetable.trips or []]  # type: ignore[misc]
+    parts = []
+    for trip in sc.timetable.trips or []:
+        outbound, inbound = trip.label.split("+")
+        parts.append((outbound, inbound))
+    return parts
 
 
 def test_a_recorded_feed_of_an_out_and_back_route_gets_advice_both_ways_and_at_the_layover(
