@@ -36,13 +36,21 @@ import numpy as np
 from safestop.envs.benchmark import benchmark, make_task_env, run_task_agent
 from safestop.envs.bus_env import make_flat
 from safestop.envs.tasks import Task, get_task
-from safestop.envs.wrappers import ScaleObservation
+from safestop.envs.wrappers import MaskObservation, ScaleObservation
 from safestop.stats import mean_ci
 
 
-class ScaledAgent:
-    """The trained policy as an agent of ``BusSpeedEnv``: flatten and scale as in training, then predict.
+def observation_pipeline(task: Task, mask: bool, **env_kwargs: Any) -> Any:
+    """The task's one-bus env as the agent sees it: flattened, scaled, and with ``mask`` the action mask appended."""
+    env: Any = ScaleObservation(make_flat(scenario=task.scenario(), bus=task.bus, duration_s=task.duration_s,
+                                          operating_mode=task.operating_mode, **env_kwargs))
+    return MaskObservation(env) if mask else env
 
+
+class ScaledAgent:
+    """The trained policy as an agent of ``BusSpeedEnv``: flatten, scale (and append the mask) as in training.
+
+    A ``MaskablePPO`` model (``--algo maskable-ppo``) predicts with the step's action mask, as it trained.
     The model is loaded in :meth:`prepare` (``rl evaluate`` calls it before any episode), so the load is
     not counted as a decision.
     """
@@ -50,26 +58,36 @@ class ScaledAgent:
     def __init__(self, folder: Path, task: Task) -> None:
         self.folder, self.task = folder, task
         self.model: Any = None
-        self._scale: ScaleObservation | None = None
+        self._pipeline: Any = None
+        self.masked = False
 
     def prepare(self) -> None:
-        from stable_baselines3 import PPO
-
         if self.model is None:
-            self.model = PPO.load(self.folder / "ppo.zip", device="cpu")
-            self._scale = ScaleObservation(make_flat(scenario=self.task.scenario(), bus=self.task.bus,
-                                                     duration_s=self.task.duration_s,
-                                                     operating_mode=self.task.operating_mode))
+            self.masked = (self.folder / "maskable").exists()
+            if self.masked:
+                from sb3_contrib import MaskablePPO
+
+                self.model = MaskablePPO.load(self.folder / "ppo.zip", device="cpu")
+            else:
+                from stable_baselines3 import PPO
+
+                self.model = PPO.load(self.folder / "ppo.zip", device="cpu")
+            self._pipeline = observation_pipeline(self.task, self.masked)
 
     def __call__(self, observation: dict[str, Any], info: dict[str, Any]) -> int:
         self.prepare()
-        assert self._scale is not None
-        flat = self._scale.observation(self._scale.env.observation(observation))  # type: ignore[attr-defined]
-        action, _ = self.model.predict(flat, deterministic=True)
+        scale = self._pipeline.env if self.masked else self._pipeline
+        flat = scale.observation(scale.env.observation(observation))
+        if self.masked:
+            mask = np.asarray(info["action_mask"])
+            flat = np.concatenate([flat, mask.astype(flat.dtype)])
+            action, _ = self.model.predict(flat, deterministic=True, action_masks=mask.astype(bool))
+        else:
+            action, _ = self.model.predict(flat, deterministic=True)
         return int(np.asarray(action).reshape(()))
 
     def describe(self) -> dict[str, object]:
-        return {"name": "ppo", "algorithm": "PPO", "task": self.task.name}
+        return {"name": "ppo", "algorithm": type(self.model).__name__, "task": self.task.name}
 
 
 agent = ScaledAgent(Path(os.environ.get("SAFESTOP_AGENT_DIR", "out/rl-ppo")),
@@ -88,31 +106,48 @@ class TrainingSeeds(gymnasium.Wrapper):  # type: ignore[type-arg]
         return self.env.reset(seed=next(self._feed), options=options)
 
 
-def train(task: Task, minutes: float, out: Path, n_envs: int = 4) -> int:
-    """Train PPO for ``minutes`` of wall time on ``task``; save ``ppo.zip``; return the steps trained."""
+def train(task: Task, minutes: float, out: Path, *, n_envs: int = 8, algo: str = "maskable-ppo",
+          gamma: float = 0.995, n_steps: int = 512, ent_coef: float = 0.0, learning_rate: float = 3e-4) -> int:
+    """Train for ``minutes`` of wall time on ``task``; save ``ppo.zip``; return the steps trained.
+
+    ``algo="maskable-ppo"`` (sb3-contrib's ``MaskablePPO``) samples only the actions the rules allow, and sees
+    the mask in its observation; ``"ppo"`` is Stable-Baselines3's PPO on the projected actions.
+    """
     import torch
-    from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
+    masked = algo == "maskable-ppo"
+    if masked:
+        from sb3_contrib import MaskablePPO as Algo
+    else:
+        from stable_baselines3 import PPO as Algo
     torch.set_num_threads(1)  # the machine is shared; one core trains as fast for a network this small
+    start = time.monotonic()
 
     class WallClock(BaseCallback):
+        """Stop at the deadline; after each rollout print the steps and the mean J of the last episodes."""
+
         def __init__(self, seconds: float) -> None:
             super().__init__()
-            self.deadline = time.monotonic() + seconds
+            self.deadline = start + seconds
 
         def _on_step(self) -> bool:
             return time.monotonic() < self.deadline
+
+        def _on_rollout_end(self) -> None:
+            episodes = [-e["r"] for e in self.model.ep_info_buffer]
+            if episodes:
+                print(f"  {time.monotonic() - start:6.0f} s {self.model.num_timesteps:9,d} steps, "
+                      f"J of the last {len(episodes)} episodes {np.mean(episodes):12,.0f}", flush=True)
 
     share = len(task.train_seeds) // n_envs
 
     def make(index: int) -> Any:
         def build() -> Any:
-            env = ScaleObservation(make_flat(scenario=task.scenario(), bus=task.bus, duration_s=task.duration_s,
-                                             operating_mode=task.operating_mode, step_info="mask"))
+            env = observation_pipeline(task, masked, step_info="mask")
             # env i trains on its own block of the task's training seeds: no two envs share a passenger stream
             seeds = task.train_seeds[index * share:(index + 1) * share]
             return Monitor(TrainingSeeds(env, seeds))
@@ -120,12 +155,17 @@ def train(task: Task, minutes: float, out: Path, n_envs: int = 4) -> int:
         return build
 
     set_random_seed(0)
-    venv = VecNormalize(DummyVecEnv([make(i) for i in range(n_envs)]), norm_obs=False, norm_reward=True, gamma=0.99)
-    model = PPO("MlpPolicy", venv, n_steps=1024, batch_size=256, n_epochs=5, learning_rate=3e-4, gamma=0.99,
-                device="cpu", verbose=0, seed=0)
+    venv = VecNormalize(DummyVecEnv([make(i) for i in range(n_envs)]), norm_obs=False, norm_reward=True, gamma=gamma)
+    model = Algo("MlpPolicy", venv, n_steps=n_steps, batch_size=256, n_epochs=5, learning_rate=learning_rate,
+                 gamma=gamma, ent_coef=ent_coef, device="cpu", verbose=0, seed=0)
     model.learn(total_timesteps=10**9, callback=WallClock(minutes * 60.0))
     out.mkdir(parents=True, exist_ok=True)
     model.save(out / "ppo.zip")
+    marker = out / "maskable"
+    if masked:
+        marker.write_text("trained with sb3-contrib's MaskablePPO on the mask-appended observation\n")
+    elif marker.exists():
+        marker.unlink()
     return int(model.num_timesteps)
 
 
@@ -150,6 +190,12 @@ def main() -> None:
     parser.add_argument("--scores", type=Path, default=None, help="scores.csv of an earlier safestop rl benchmark")
     parser.add_argument("--out", type=Path, default=Path("out/rl-ppo"))
     parser.add_argument("--evaluate-only", action="store_true", help="score the agent saved in --out, no training")
+    parser.add_argument("--algo", choices=("maskable-ppo", "ppo"), default="maskable-ppo",
+                        help="sb3-contrib's MaskablePPO (default) or Stable-Baselines3's PPO on projected actions")
+    parser.add_argument("--envs", type=int, default=8, help="environments stepping together")
+    parser.add_argument("--gamma", type=float, default=0.995)
+    parser.add_argument("--n-steps", type=int, default=512, help="steps per env per rollout")
+    parser.add_argument("--ent-coef", type=float, default=0.0)
     args = parser.parse_args()
     task = get_task(args.task)
     if task.kind != "speed":
@@ -158,7 +204,8 @@ def main() -> None:
         raise SystemExit(f"--scores: no file {args.scores}")
     if not args.evaluate_only:
         start = time.monotonic()
-        steps = train(task, args.minutes, args.out)
+        steps = train(task, args.minutes, args.out, n_envs=args.envs, algo=args.algo, gamma=args.gamma,
+                      n_steps=args.n_steps, ent_coef=args.ent_coef)
         print(f"trained PPO on {task.name} for {steps:,} steps ({steps / 3600:.1f} simulated hours) "
               f"in {time.monotonic() - start:.0f} s")
     trained = ScaledAgent(args.out, task)

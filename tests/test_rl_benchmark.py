@@ -17,6 +17,8 @@ pytestmark = pytest.mark.usefixtures("quiet_space_bounds")  # the checkers' inte
 # --- tasks and scores ------------------------------------------------------------------------------------
 def test_every_task_builds_with_disjoint_training_and_held_out_seeds():
     assert {"bellaire", "bellaire-peak", "bellaire-4bus", "cairns-112", "corridor-35-holding"} <= set(TASKS)
+    assert {n for n, t in TASKS.items() if t.headline} == {"bellaire-peak-headway", "cairns-112-headway",
+                                                           "corridor-35-holding"}
     for task in TASKS.values():
         sc = task.scenario()
         assert sc.timetable.service_span_s >= 1 and task.duration_s >= 1
@@ -37,6 +39,8 @@ def test_reference_agents_run_every_task_env_briefly():
         for label in ("random", next(iter(k for k, (kind, _) in refs.items() if kind == "constant"))):
             j = run_task_agent(env, refs[label][1](7), 7)
             assert np.isfinite(j) and j > 0, (name, label)
+        if task.kind == "holding":  # no-control is counted a constant: it is the hold of 0 s, run for run
+            assert run_task_agent(env, refs["no-control"][1](7), 7) == run_task_agent(env, refs["hold-0s"][1](7), 7)
 
 
 def test_rl_benchmark_writes_scores_and_a_report_and_refuses_bad_flags(tmp_path, capsys):
@@ -67,41 +71,60 @@ def test_rl_benchmark_writes_scores_and_a_report_and_refuses_bad_flags(tmp_path,
         assert not (tmp_path / "bad").exists()
 
 
+def _headline_margin(name, runs=3):
+    """The best constant's and the best reference's (DP or holding rule) mean J on the first ``runs`` held-out seeds."""
+    task = TASKS[name]
+    refs = reference_agents(task)
+    bar_kind = "rule" if task.kind == "holding" else "dp"
+    chosen = [a for a, (kind, _) in refs.items() if kind in ("constant", bar_kind)]
+    (scores, flag), = benchmark([name], runs=runs, agents=chosen).values()
+    best_constant = min(s.ci[0] for s in scores if s.kind == "constant")
+    best_bar = min(s.ci[0] for s in scores if s.kind == bar_kind)
+    return best_constant, best_bar, flag, {s.agent: s.ci[0] for s in scores}
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", [n for n, t in TASKS.items() if t.headline])
 def test_the_headline_flag_holds_for_every_headline_task_on_3_seeds(name):
-    """Every constant against the 5-s DP (or every holding rule) on the first 3 held-out seeds.
+    """Every constant against every reference DP (dp-5s, dp-60s) or every holding rule, on the first 3 held-out seeds.
 
-    The best DP's J is at most the 5-s DP's, so a best constant 5% above the 5-s DP is 5% above the
-    best DP: the flag holds without the whole-trip DP, which takes minutes a run.
+    Over the whole horizon only: in headway mode "always speed up" runs ahead of the timetable (a negative
+    position term) and beats the DPs over the first 15 to 20 minutes; its cost comes later, when its bus
+    has caught the one ahead and the stops behind it fill (docs/rl.md). So the default suite's fast case
+    is the rule itself on given scores (below), not a shortened run.
     """
-    task = TASKS[name]
-    assert not task.sanity
-    refs = reference_agents(task)
-    constants = [a for a, (kind, _) in refs.items() if kind == "constant"]
-    bar = [a for a, (kind, _) in refs.items() if kind == "rule"] if task.kind == "holding" else ["dp-5s"]
-    (scores, _), = benchmark([name], runs=3, agents=constants + bar).values()
-    best_constant = min(s.ci[0] for s in scores if s.agent in constants)
-    best_bar = min(s.ci[0] for s in scores if s.agent in bar)
-    assert best_constant >= 1.05 * best_bar, {s.agent: s.ci[0] for s in scores}
+    assert not TASKS[name].sanity
+    best_constant, best_bar, flag, means = _headline_margin(name)
+    assert best_constant - best_bar >= 0.05 * abs(best_bar) and flag, means
 
 
 def test_the_headline_rule_best_constant_at_least_5_percent_above_the_best_dp():
-    from safestop.envs.benchmark import Score, headline
+    from safestop.envs.benchmark import Score, extra_agents, headline
 
-    def scores(task, drop=(), **means):
+    def scores(task, drop=(), extra=(), **means):
         """Every reference agent of the task at J 1000, but those given, with a spread of one either side."""
+        agents = {**reference_agents(task), **{a: v for a, v in extra_agents(task).items() if a in extra}}
         return [Score(task.name, a, kind, (1, 2), (means.get(a.replace("-", "_"), 1000.0) - 1.0,
                                                    means.get(a.replace("-", "_"), 1000.0) + 1.0))
-                for a, (kind, _) in reference_agents(task).items() if a not in drop]
+                for a, (kind, _) in agents.items() if a not in drop]
 
     peak, holding, sanity = TASKS["bellaire-peak"], TASKS["corridor-35-holding"], TASKS["bellaire"]
-    assert headline(scores(peak, constant_2=105.0, dp_5s=120.0, dp_trip=100.0), peak)
-    assert not headline(scores(peak, constant_2=104.9, dp_5s=120.0, dp_trip=100.0), peak)  # the best DP counts
-    assert not headline(scores(peak, drop=("dp-trip",), constant_2=110.0, dp_5s=100.0), peak)  # a DP not run
-    assert not headline(scores(sanity, constant_2=200.0, dp_5s=100.0, dp_trip=100.0), sanity)  # never a headline
+    assert headline(scores(peak, constant_2=105.0, dp_5s=120.0, dp_60s=100.0), peak)
+    assert not headline(scores(peak, constant_2=104.9, dp_5s=120.0, dp_60s=100.0), peak)  # the best DP counts
+    assert not headline(scores(peak, drop=("dp-60s",), constant_2=110.0, dp_5s=100.0), peak)  # a DP not run
+    # the whole-trip DP, run on request, counts as a DP: here it is the best, and the constant is not 5% above it
+    assert not headline(scores(peak, extra=("dp-trip",), constant_2=105.0, dp_60s=120.0, dp_trip=101.0), peak)
+    assert headline(scores(peak, extra=("dp-trip",), constant_2=105.0, dp_60s=120.0, dp_trip=100.0), peak)
+    assert not headline(scores(sanity, constant_2=200.0, dp_5s=100.0, dp_60s=100.0), sanity)  # never a headline
+    # a negative J (buses ahead of the timetable in headway mode): 5% of the DP's magnitude
+    assert headline(scores(peak, constant_2=-95.0, dp_5s=-100.0), peak)
+    assert not headline(scores(peak, constant_2=-96.0, dp_5s=-100.0), peak)
+    assert not headline(scores(peak, constant_2=-110.0, dp_5s=-100.0), peak)  # the constant is the better
     assert headline(scores(holding, two_way=100.0, hold_0s=110.0), holding)  # the best rule stands in for a DP
     assert not headline(scores(holding, two_way=100.0, hold_30s=104.0), holding)
+    # no-control is the constant hold of 0 s: a rule no better than it is no headline
+    assert reference_agents(holding)["no-control"][0] == "constant"
+    assert not headline(scores(holding, two_way=100.0, no_control=100.0), holding)
 
 
 def test_the_environments_and_the_benchmark_never_import_torch_or_stable_baselines3():

@@ -114,7 +114,8 @@ def benchmark_command(
     tasks: Annotated[str | None, typer.Option(help="tasks, comma-separated (default: every task)")] = None,
     runs: Annotated[int | None, typer.Option(help="held-out seeds per agent, 2 to the task's 10 "
                                              "(default: all)")] = None,
-    agents: Annotated[str | None, typer.Option(help="reference agents, comma-separated (default: all)")] = None,
+    agents: Annotated[str | None, typer.Option(help="reference agents, comma-separated (default: all but dp-trip, "
+                                               "the whole-trip DP, which runs only when named)")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite",
                                             help="replace an earlier output of this command in --out")] = False,
 ) -> None:

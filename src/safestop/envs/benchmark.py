@@ -3,14 +3,21 @@
 For a speed task the reference agents are: ``random`` (a uniform action every second, drawn from a
 generator seeded by the run's seed), every constant action (``constant-0`` slow down, ``constant-1``
 keep, ``constant-2`` speed up; refused actions projected, as an agent without a mask gets them),
-the timetable follower ``baseline``, and the look-ahead DP at 5 s (``dp-5s``) and for the whole trip
-(``dp-trip``). Every agent drives the task's environment (one bus among timetable followers, or
-every bus), so every row is the same problem on the same passengers (common random numbers).
-For the holding task: ``random`` and constant holds, no control and the holding rules.
+the timetable follower ``baseline``, and the reference DPs: the look-ahead DP at 5 s (``dp-5s``,
+the paper's controller, solved exactly) and at 60 s (``dp-60s``, the passenger process aggregated
+past ``controller.exact_limit_s``, docs/controller.md). Both are bounded: a decision solves at most
+60 s ahead, so a run costs seconds to minutes. The DP for the rest of the round trip (``dp-trip``)
+is not a default agent (its runs took 3 to 10 minutes each on ``bellaire-peak`` and did not finish
+on the longer tasks); ``--agents`` runs it on request, and it then counts as a DP. Every agent
+drives the task's environment (one bus among timetable followers, or every bus), so every row is
+the same problem on the same passengers (common random numbers). For the holding task: ``random``
+and constant holds (``no-control`` among them: it is the hold of 0 s) and the holding rules.
 
-A task is a **headline** task when the best constant agent's mean J is at least 5% above the best
-DP's: there a policy must react to the state to score well. ``bellaire`` is a sanity task and never
-a headline.
+A task is a **headline** task when the best constant agent's mean J is at least 5% (of the
+reference's magnitude: J can be negative in headway mode, where a bus ahead of its timetable has a
+negative position term) above the best DP's, or on the holding task the best holding rule's:
+there a policy must react to the state to score well. ``bellaire`` is a sanity task and never a
+headline.
 """
 
 from __future__ import annotations
@@ -70,7 +77,8 @@ class _Random:
 
 
 CONSTANT_HOLDS_S = (0.0, 30.0, 60.0, 120.0)
-HOLDING_RULES = ("no-control", "forward-headway", "two-way", "self-coordinating", "schedule-holding")
+HOLDING_RULES = ("forward-headway", "two-way", "self-coordinating", "schedule-holding")
+REFERENCE_DP_HORIZONS_S = (5, 60)  # the DPs every speed task runs by default; dp-trip only on request
 
 
 def _random_hold(rng: np.random.Generator) -> np.ndarray:
@@ -88,6 +96,7 @@ def reference_agents(task: Task) -> dict[str, tuple[str, AgentFactory]]:
         agents = {"random": ("random", partial(_Random, draw=_random_hold))}
         for hold in CONSTANT_HOLDS_S:
             agents[f"hold-{hold:g}s"] = ("constant", partial(_constant, np.array([hold], np.float32)))
+        agents["no-control"] = ("constant", partial(_rule, "no-control"))  # the rule that always holds 0 s
         for rule in HOLDING_RULES:
             agents[rule] = ("rule", partial(_rule, rule))
         return agents
@@ -96,9 +105,17 @@ def reference_agents(task: Task) -> dict[str, tuple[str, AgentFactory]]:
         agents[f"constant-{action}"] = ("constant", partial(_constant, action))
     agents["baseline"] = ("rule", partial(_policy, "baseline", {}))
     dp = "lookahead-headway" if task.operating_mode == "headway" else "lookahead"
-    agents["dp-5s"] = ("dp", partial(_policy, dp, {"horizon_s": 5}))
-    agents["dp-trip"] = ("dp", partial(_policy, dp, {"horizon_s": "trip"}))
+    for horizon in REFERENCE_DP_HORIZONS_S:
+        agents[f"dp-{horizon}s"] = ("dp", partial(_policy, dp, {"horizon_s": horizon}))
     return agents
+
+
+def extra_agents(task: Task) -> dict[str, tuple[str, AgentFactory]]:
+    """Agents run only when ``agents`` names them: the DP for the whole trip (minutes a run, unbounded on long routes)."""
+    if task.kind == "holding":
+        return {}
+    dp = "lookahead-headway" if task.operating_mode == "headway" else "lookahead"
+    return {"dp-trip": ("dp", partial(_policy, dp, {"horizon_s": "trip"}))}
 
 
 def _constant(action: Any, seed: int) -> _Constant:
@@ -163,7 +180,7 @@ def headline(scores: Sequence[Score], task: Task) -> bool:
         return False
     constant = min(s.ci[0] for s in scores if s.kind == "constant")
     reference = min(s.ci[0] for s in scores if s.kind == _reference_kind(task))
-    return constant >= (1.0 + HEADLINE_MARGIN) * reference
+    return constant - reference >= HEADLINE_MARGIN * abs(reference) and constant > reference
 
 
 def _reference_kind(task: Task) -> str:
@@ -171,7 +188,7 @@ def _reference_kind(task: Task) -> str:
 
 
 def decidable(scores: Sequence[Score], task: Task) -> bool:
-    """Whether ``scores`` hold every constant agent and every DP (or rule) of the task: the flag needs both."""
+    """Whether ``scores`` hold every constant agent and every reference DP (or rule) of the task: the flag needs both."""
     ran = {s.agent for s in scores}
     refs = reference_agents(task)
     return all(label in ran for label, (kind, _) in refs.items() if kind in ("constant", _reference_kind(task)))
@@ -187,8 +204,9 @@ def benchmark(
 ) -> dict[str, tuple[list[Score], bool]]:
     """Score the reference agents on ``tasks`` (default all) over the first ``runs`` held-out seeds.
 
-    Returns, per task, the scores and the headline flag. ``agents`` keeps only those labels;
-    ``duration_s`` shortens every run (a check of the machinery, not a score).
+    Returns, per task, the scores and the headline flag. ``agents`` keeps only those labels (and
+    adds those of :func:`extra_agents` it names); ``duration_s`` shortens every run (a check of the
+    machinery, not a score).
     """
     names = list(tasks) if tasks else task_names()
     chosen = [get_task(n) for n in names]
@@ -199,7 +217,7 @@ def benchmark(
             raise FieldError("runs", f"must be at most {len(task.eval_seeds)}, the held-out seeds of task "
                                      f"{task.name!r}, got {runs}")
     if agents is not None:
-        known = {label: None for task in chosen for label in reference_agents(task)}
+        known = {label: None for task in chosen for label in {**reference_agents(task), **extra_agents(task)}}
         unknown = [a for a in agents if a not in known]
         if unknown:
             raise FieldError("agents", f": unknown agent(s) {', '.join(unknown)} for task(s) "
@@ -209,7 +227,7 @@ def benchmark(
         seeds = list(task.eval_seeds)[: runs if runs is not None else None]
         refs = reference_agents(task)
         if agents is not None:
-            refs = {k: v for k, v in refs.items() if k in agents}
+            refs = {k: v for k, v in {**refs, **extra_agents(task)}.items() if k in agents}
         env = make_task_env(task, duration_s)
         scores: list[Score] = []
         total = len(refs) * len(seeds)
@@ -255,8 +273,11 @@ def _report_md(results: dict[str, tuple[list[Score], bool]], command: str) -> st
         lines += [f"`{command}`", ""]
     lines += [f"J is the paper's cost summed over a run (lower is better; an agent's return on reward -J is minus "
               f"it); means over the held-out seeds with 95% Student-t intervals. A task is a headline task when "
-              f"the best constant agent is at least {HEADLINE_MARGIN:.0%} worse than the best DP "
-              f"(on the holding task: than the best holding rule).", ""]
+              f"the best constant agent is at least {HEADLINE_MARGIN:.0%} worse than the best DP (by "
+              f"{HEADLINE_MARGIN:.0%} of the DP's |J|; on the holding task: than the best holding rule). The "
+              f"reference DPs are bounded: "
+              f"{', '.join(f'dp-{h}s' for h in REFERENCE_DP_HORIZONS_S)} (the look-ahead DP at those horizons; "
+              f"dp-trip, the whole round trip, runs only on request).", ""]
     for name, (scores, flag) in results.items():
         task = TASKS[name]
         best = min(s.ci[0] for s in scores)

@@ -12,13 +12,16 @@ and scored on ``eval_seeds`` is scored as they are.
 - ``bellaire-peak-headway``: the same in headway mode: the agent also decides when bus 0 leaves
   each street stop (from the moment its riders are off to the hold cap), so "always speed up"
   leaves every stop at once.
-- ``bellaire-4bus``: every bus an agent (the PettingZoo env), the paper's loop with 4 buses.
+- ``bellaire-4bus``: every bus an agent (the PettingZoo env), the paper's loop with 4 buses. Not a
+  headline task: "every bus speeds up" beats the DP there, in schedule mode and (with a negative J:
+  buses ahead of the timetable) in headway mode (docs/rl.md, the figures).
 - ``cairns-112``: a real route, TransLink Cairns route 112 (a 21.2 km loop of 19 stops imported
-  from the shipped GTFS feed, 07:00-09:00 on 2014-05-26), one bus.
-- ``corridor-35-holding``: the first hour of the EXACT testbed's corridor in headway mode, the
+  from the shipped GTFS feed, 07:00-09:00 on 2014-05-26), one bus; ``cairns-112-headway`` the same in
+  headway mode (the agent also decides when to leave each stop), the imported route's headline task.
+- ``corridor-35-holding``: the EXACT testbed's corridor, its four hours, in headway mode, the
   holding environment (``safestop/BusHolding-v0``): every bus decides how long to hold at each stop
-  departure. An hour, not the corridor's four: a 4-hour run of the holding env costs minutes on a
-  busy machine (48 buses, a decision at every stop).
+  departure. Four hours, not one: in the first hour the headways have not yet decayed and no hold
+  pays on J (docs/rl.md).
 """
 
 from __future__ import annotations
@@ -85,9 +88,12 @@ TASKS: dict[str, Task] = {
              "every bus of the 4-bus loop an agent (PettingZoo)"),
         Task("cairns-112", "speed", _shipped("cairns-112"), 9360, TRAIN, EVAL,
              "a real route: Cairns 112, a 21.2 km loop of 19 stops from the shipped GTFS feed, one bus"),
-        Task("corridor-35-holding", "holding", lambda: builtin_scenario("corridor-35"), 3600, TRAIN, EVAL,
-             "the first hour of the EXACT testbed's corridor: every bus decides its hold at each stop "
-             "departure"),
+        Task("cairns-112-headway", "speed", _shipped("cairns-112"), 9360, TRAIN, EVAL,
+             "cairns-112 in headway mode: the bus also decides when to leave each stop (within the holding "
+             "window)", operating_mode="headway", headline=True),
+        Task("corridor-35-holding", "holding", lambda: builtin_scenario("corridor-35"), 14400, TRAIN, EVAL,
+             "the EXACT testbed's corridor, 4 hours: every bus decides its hold at each stop departure",
+             headline=True),
     )
 }
 
