@@ -111,7 +111,7 @@ def reference_agents(task: Task) -> dict[str, tuple[str, AgentFactory]]:
 
 
 def extra_agents(task: Task) -> dict[str, tuple[str, AgentFactory]]:
-    """Agents run only when ``agents`` names them: the DP for the whole trip (minutes a run, unbounded on long routes)."""
+    """Agents run only when ``agents`` names them: the DP for the whole trip (minutes a run, more on long routes)."""
     if task.kind == "holding":
         return {}
     dp = "lookahead-headway" if task.operating_mode == "headway" else "lookahead"
@@ -188,7 +188,7 @@ def _reference_kind(task: Task) -> str:
 
 
 def decidable(scores: Sequence[Score], task: Task) -> bool:
-    """Whether ``scores`` hold every constant agent and every reference DP (or rule) of the task: the flag needs both."""
+    """Whether ``scores`` hold every constant and every reference DP (or rule) of the task: the flag needs both."""
     ran = {s.agent for s in scores}
     refs = reference_agents(task)
     return all(label in ran for label, (kind, _) in refs.items() if kind in ("constant", _reference_kind(task)))
