@@ -55,8 +55,8 @@ class ScaledAgent:
     not counted as a decision.
     """
 
-    def __init__(self, folder: Path, task: Task) -> None:
-        self.folder, self.task = folder, task
+    def __init__(self, folder: Path, task: Task, *, deterministic: bool = True) -> None:
+        self.folder, self.task, self.deterministic = folder, task, deterministic
         self.model: Any = None
         self._pipeline: Any = None
         self.masked = False
@@ -76,18 +76,23 @@ class ScaledAgent:
 
     def __call__(self, observation: dict[str, Any], info: dict[str, Any]) -> int:
         self.prepare()
+        if not self.deterministic and info.get("t_s") == 0:  # a sampled policy: its draws seeded by the run's seed
+            import torch
+
+            torch.manual_seed(int(info["seed"]))
         scale = self._pipeline.env if self.masked else self._pipeline
         flat = scale.observation(scale.env.observation(observation))
         if self.masked:
             mask = np.asarray(info["action_mask"])
             flat = np.concatenate([flat, mask.astype(flat.dtype)])
-            action, _ = self.model.predict(flat, deterministic=True, action_masks=mask.astype(bool))
+            action, _ = self.model.predict(flat, deterministic=self.deterministic, action_masks=mask.astype(bool))
         else:
-            action, _ = self.model.predict(flat, deterministic=True)
+            action, _ = self.model.predict(flat, deterministic=self.deterministic)
         return int(np.asarray(action).reshape(()))
 
     def describe(self) -> dict[str, object]:
-        return {"name": "ppo", "algorithm": type(self.model).__name__, "task": self.task.name}
+        return {"name": "ppo" if self.deterministic else "ppo-sampled", "algorithm": type(self.model).__name__,
+                "task": self.task.name}
 
 
 agent = ScaledAgent(Path(os.environ.get("SAFESTOP_AGENT_DIR", "out/rl-ppo")),
@@ -138,7 +143,7 @@ def train(task: Task, minutes: float, out: Path, *, n_envs: int = 8, algo: str =
             return time.monotonic() < self.deadline
 
         def _on_rollout_end(self) -> None:
-            episodes = [-e["r"] for e in self.model.ep_info_buffer]
+            episodes = [-e["r"] for e in self.model.ep_info_buffer][-n_envs:]
             if episodes:
                 print(f"  {time.monotonic() - start:6.0f} s {self.model.num_timesteps:9,d} steps, "
                       f"J of the last {len(episodes)} episodes {np.mean(episodes):12,.0f}", flush=True)
@@ -208,14 +213,17 @@ def main() -> None:
                       n_steps=args.n_steps, ent_coef=args.ent_coef)
         print(f"trained PPO on {task.name} for {steps:,} steps ({steps / 3600:.1f} simulated hours) "
               f"in {time.monotonic() - start:.0f} s")
-    trained = ScaledAgent(args.out, task)
-    trained.prepare()
     env = make_task_env(task, plant_info=False)
     seeds = list(task.eval_seeds)[:args.runs]
-    js = [run_task_agent(env, trained, seed) for seed in seeds]
-    print(f"ppo J per held-out seed: {', '.join(f'{j:,.0f}' for j in js)} "
-          f"(trained {trained.model.num_timesteps:,} steps)")
-    rows = [("ppo", *mean_ci(js)), *reference_rows(task, args.runs, args.scores)]
+    rows = []
+    for label, deterministic in (("ppo", True), ("ppo-sampled", False)):
+        trained = ScaledAgent(args.out, task, deterministic=deterministic)
+        trained.prepare()
+        js = [run_task_agent(env, trained, seed) for seed in seeds]
+        print(f"{label} J per held-out seed: {', '.join(f'{j:,.0f}' for j in js)} "
+              f"(trained {trained.model.num_timesteps:,} steps)", flush=True)
+        rows.append((label, *mean_ci(js)))
+    rows += reference_rows(task, args.runs, args.scores)
     best = min(r[1] for r in rows)
     print(f"{task.name}, held-out seeds {seeds[0]}-{seeds[-1]}, J (lower is better), means with 95% intervals:")
     for name, m, lo, hi in sorted(rows, key=lambda r: r[1]):

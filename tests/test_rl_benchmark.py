@@ -127,6 +127,20 @@ def test_the_headline_rule_best_constant_at_least_5_percent_above_the_best_dp():
     assert not headline(scores(holding, two_way=100.0, no_control=100.0), holding)
 
 
+def test_the_report_gives_the_best_constants_gap_to_the_best_dp_paired_by_seed():
+    from safestop.envs.benchmark import Score, _report_md, paired_gap
+
+    peak = TASKS["bellaire-peak"]
+    found = [Score(peak.name, "constant-1", "constant", (1, 2, 3), (500.0, 500.0, 500.0)),
+             Score(peak.name, "constant-2", "constant", (1, 2, 3), (110.0, 120.0, 130.0)),
+             Score(peak.name, "dp-5s", "dp", (1, 2, 3), (100.0, 100.0, 200.0)),
+             Score(peak.name, "dp-60s", "dp", (1, 2, 3), (100.0, 100.0, 100.0))]
+    (labels, (mean, low, high)) = paired_gap(found, peak)
+    assert labels == ("constant-2", "dp-60s") and mean == pytest.approx(0.2) and low < 0.2 < high
+    assert "constant-2 against the best DP dp-60s, paired by seed" in _report_md({peak.name: (found, True)}, "")
+    assert paired_gap(found[:2], peak) is None  # no DP ran
+
+
 def test_the_environments_and_the_benchmark_never_import_torch_or_stable_baselines3():
     import subprocess
     import sys

@@ -187,6 +187,23 @@ def _reference_kind(task: Task) -> str:
     return "rule" if task.kind == "holding" else "dp"
 
 
+def paired_gap(scores: Sequence[Score], task: Task) -> tuple[tuple[str, str], tuple[float, float, float]] | None:
+    """The best constant's and the best reference's labels, and the mean of (J_c - J_ref) / |J_ref| over the seeds.
+
+    Paired by seed (common random numbers), with its 95% interval; None if either kind is missing, fewer
+    than two seeds ran, or a reference J is 0.
+    """
+    constants = [s for s in scores if s.kind == "constant"]
+    refs = [s for s in scores if s.kind == _reference_kind(task)]
+    if not constants or not refs:
+        return None
+    c = min(constants, key=lambda s: s.ci[0])
+    r = min(refs, key=lambda s: s.ci[0])
+    if len(c.j) < 2 or c.seeds != r.seeds or 0.0 in r.j:
+        return None
+    return (c.agent, r.agent), mean_ci([(jc - jr) / abs(jr) for jc, jr in zip(c.j, r.j, strict=True)])
+
+
 def decidable(scores: Sequence[Score], task: Task) -> bool:
     """Whether ``scores`` hold every constant and every reference DP (or rule) of the task: the flag needs both."""
     ran = {s.agent for s in scores}
@@ -291,6 +308,11 @@ def _report_md(results: dict[str, tuple[list[Score], bool]], command: str) -> st
             m, lo, hi = s.ci
             lines.append(f"| {s.agent} | {s.kind} | {m:,.0f} | [{lo:,.0f}, {hi:,.0f}] | {100 * (m / best - 1):+.1f}% |")
         lines.append("")
+        gap = paired_gap(scores, task)
+        if gap is not None:
+            (c, r), (m, lo, hi) = gap
+            lines += [f"Best constant {c} against the best {'holding rule' if task.kind == 'holding' else 'DP'} {r}, "
+                      f"paired by seed, (J_constant - J_ref) / |J_ref|: {m:+.1%} [{lo:+.1%}, {hi:+.1%}].", ""]
     return "\n".join(lines)
 
 
