@@ -1,18 +1,23 @@
 r"""Train PPO on a headline RL task for a few minutes and score it beside the constant agents and both DPs.
 
 Needs the ``sb3`` extra (``pip install "safestop[sb3]"``; Stable-Baselines3 and torch, a CPU build
-is enough). Run from the repository's root::
+is enough) and, for the default ``--algo maskable-ppo``, sb3-contrib (``pip install sb3-contrib``).
+Run from the repository's root::
 
-    python examples/train_ppo.py --task bellaire-peak-headway --minutes 10 --runs 3 --out out/rl-ppo
+    python examples/train_ppo.py --task bellaire-peak-headway --minutes 20 --runs 5 --out out/rl-ppo
 
 It trains on the task's one-bus environment with the observation flattened and scaled
 (:class:`safestop.envs.wrappers.ScaleObservation`: fixed scales from the scenario, the same in
-training and evaluation, nothing to save), rewards scaled by Stable-Baselines3's ``VecNormalize``
-during training only, every episode on a seed of the task's training seeds. Then it scores the
-agent on the first ``--runs`` held-out seeds of the task, as ``safestop rl benchmark`` scores its
-reference agents, and prints one table: PPO, random, every constant action, the baseline and the
-DPs at 5 s and for the whole trip. ``--scores`` takes the reference rows from an earlier
-``safestop rl benchmark`` output's ``scores.csv`` (the DP for the whole trip is slow to run again).
+training and evaluation, nothing to save) and the action mask appended
+(:class:`~safestop.envs.wrappers.MaskObservation`); ``MaskablePPO`` samples only the actions the
+rules allow (``--algo ppo``: Stable-Baselines3's PPO on projected actions, no mask). Rewards are
+scaled by Stable-Baselines3's ``VecNormalize`` during training only, eight envs step together, each
+on its own block of the task's training seeds. Then it scores the agent on the first ``--runs``
+held-out seeds of the task, as ``safestop rl benchmark`` scores its reference agents, twice: the
+policy's most likely action (``ppo``) and its actions sampled, the draws seeded by the run's seed
+(``ppo-sampled``); and prints one table with random, every constant action, the baseline and the
+reference DPs. ``--scores`` takes the reference rows from an earlier ``safestop rl benchmark``
+output's ``scores.csv`` (the DPs are slow to run again).
 
 The saved agent is scored again with ``--evaluate-only``. On a schedule-mode task (``--task
 bellaire-peak``) it also runs from the command line through :data:`agent` below::
@@ -190,7 +195,7 @@ def main() -> None:
     """Train, then score on the held-out seeds beside the reference agents."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="bellaire-peak-headway", help="a one-bus task of safestop.envs.tasks")
-    parser.add_argument("--minutes", type=float, default=8.0, help="wall-clock minutes of training")
+    parser.add_argument("--minutes", type=float, default=20.0, help="wall-clock minutes of training")
     parser.add_argument("--runs", type=int, default=3, help="held-out seeds to score on")
     parser.add_argument("--scores", type=Path, default=None, help="scores.csv of an earlier safestop rl benchmark")
     parser.add_argument("--out", type=Path, default=Path("out/rl-ppo"))
