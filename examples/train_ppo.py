@@ -1,16 +1,17 @@
 r"""Train PPO on a headline RL task for a few minutes and score it beside the constant agents and both DPs.
 
 Needs the ``sb3`` extra (``pip install "safestop[sb3]"``; Stable-Baselines3 and torch, a CPU build
-is enough) and, for the default ``--algo maskable-ppo``, sb3-contrib (``pip install sb3-contrib``).
+is enough) and, for ``--algo maskable-ppo``, sb3-contrib (``pip install sb3-contrib``).
 Run from the repository's root::
 
     python examples/train_ppo.py --task bellaire-peak-headway --minutes 20 --runs 5 --out out/rl-ppo
 
 It trains on the task's one-bus environment with the observation flattened and scaled
 (:class:`safestop.envs.wrappers.ScaleObservation`: fixed scales from the scenario, the same in
-training and evaluation, nothing to save) and the action mask appended
-(:class:`~safestop.envs.wrappers.MaskObservation`); ``MaskablePPO`` samples only the actions the
-rules allow (``--algo ppo``: Stable-Baselines3's PPO on projected actions, no mask). Rewards are
+training and evaluation, nothing to save), with Stable-Baselines3's PPO on projected actions (the
+default: it scored better in the runs docs/rl.md reports), or with ``--algo maskable-ppo``
+sb3-contrib's ``MaskablePPO``, which samples only the actions the rules allow and sees the action
+mask appended to its observation (:class:`~safestop.envs.wrappers.MaskObservation`). Rewards are
 scaled by Stable-Baselines3's ``VecNormalize`` during training only, eight envs step together, each
 on its own block of the task's training seeds. Then it scores the agent on the first ``--runs``
 held-out seeds of the task, as ``safestop rl benchmark`` scores its reference agents, twice: the
@@ -116,7 +117,7 @@ class TrainingSeeds(gymnasium.Wrapper):  # type: ignore[type-arg]
         return self.env.reset(seed=next(self._feed), options=options)
 
 
-def train(task: Task, minutes: float, out: Path, *, n_envs: int = 8, algo: str = "maskable-ppo",
+def train(task: Task, minutes: float, out: Path, *, n_envs: int = 8, algo: str = "ppo",
           gamma: float = 0.995, n_steps: int = 512, ent_coef: float = 0.0, learning_rate: float = 3e-4) -> int:
     """Train for ``minutes`` of wall time on ``task``; save ``ppo.zip``; return the steps trained.
 
@@ -200,8 +201,8 @@ def main() -> None:
     parser.add_argument("--scores", type=Path, default=None, help="scores.csv of an earlier safestop rl benchmark")
     parser.add_argument("--out", type=Path, default=Path("out/rl-ppo"))
     parser.add_argument("--evaluate-only", action="store_true", help="score the agent saved in --out, no training")
-    parser.add_argument("--algo", choices=("maskable-ppo", "ppo"), default="maskable-ppo",
-                        help="sb3-contrib's MaskablePPO (default) or Stable-Baselines3's PPO on projected actions")
+    parser.add_argument("--algo", choices=("ppo", "maskable-ppo"), default="ppo",
+                        help="Stable-Baselines3's PPO on projected actions (default) or sb3-contrib's MaskablePPO")
     parser.add_argument("--envs", type=int, default=8, help="environments stepping together")
     parser.add_argument("--gamma", type=float, default=0.995)
     parser.add_argument("--n-steps", type=int, default=512, help="steps per env per rollout")
