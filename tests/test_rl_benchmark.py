@@ -150,3 +150,14 @@ def test_the_environments_and_the_benchmark_never_import_torch_or_stable_baselin
             "print(','.join(m for m in ('torch', 'stable_baselines3', 'sb3_contrib') if m in sys.modules))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip() == ""
+
+
+def test_the_whole_trip_dp_runs_only_when_named_and_then_counts_as_a_dp():
+    from safestop.envs.benchmark import extra_agents
+
+    peak = TASKS["bellaire-peak"]
+    assert "dp-trip" not in reference_agents(peak) and extra_agents(peak)["dp-trip"][0] == "dp"
+    assert {"dp-5s", "dp-60s"} <= set(reference_agents(peak))
+    (scores, _), = benchmark(["bellaire"], runs=2, agents=["dp-trip", "constant-2"], duration_s=40).values()
+    assert [(s.agent, s.kind) for s in scores] == [("constant-2", "constant"), ("dp-trip", "dp")]
+    assert all(np.isfinite(s.j).all() for s in scores)

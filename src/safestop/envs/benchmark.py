@@ -8,7 +8,7 @@ the paper's controller, solved exactly) and at 60 s (``dp-60s``, the passenger p
 past ``controller.exact_limit_s``, docs/controller.md). Both are bounded: a decision solves at most
 60 s ahead, so a run costs seconds to minutes. The DP for the rest of the round trip (``dp-trip``)
 is not a default agent (its runs took 3 to 10 minutes each on ``bellaire-peak`` and did not finish
-on the longer tasks); ``--agents`` runs it on request, and it then counts as a DP. Every agent
+on the longer tasks); naming it in ``agents`` runs it, and it then counts as a DP. Every agent
 drives the task's environment (one bus among timetable followers, or every bus), so every row is
 the same problem on the same passengers (common random numbers). For the holding task: ``random``
 and constant holds (``no-control`` among them: it is the hold of 0 s) and the holding rules.
