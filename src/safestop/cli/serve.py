@@ -13,13 +13,13 @@ import json
 import math
 import socket
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 
-from safestop.errors import ConfigError, FieldError
+from safestop.cli.flags import worded_with
+from safestop.errors import ConfigError
 from safestop.model.rules import MAX_HORIZON_S
 
 __all__ = ["replay_command", "serve_command"]
@@ -33,13 +33,9 @@ SERVE_FLAGS = {
 """The field a library error of the service names, and the flag that sets it."""
 
 
-@contextlib.contextmanager
-def _flags() -> Iterator[None]:
+def _flags() -> contextlib.AbstractContextManager[None]:
     """A library error naming a field, worded with the flag that sets it."""
-    try:
-        yield
-    except FieldError as exc:
-        raise ConfigError(exc.worded(SERVE_FLAGS)) from None
+    return worded_with(SERVE_FLAGS)
 
 
 def _echo(text: str) -> None:
@@ -185,7 +181,8 @@ def build_routes(scenarios: list[str], shapes: list[str], policy: str, horizon: 
     with _flags():
         for name, shape_spec in zip(names, found, strict=True):
             sc = load_scenario(name)
-            shape = load_shape(shape_spec, sc.route.loop_length_m) if shape_spec is not None else None
+            label = sc.timetable.trips[0].label if sc.timetable.trips else ""
+            shape = load_shape(shape_spec, sc.route.loop_length_m, label) if shape_spec is not None else None
             routes.append(Route.build(sc, shape, policy, horizon))
     if len({r.name for r in routes}) != len(routes):
         raise ConfigError("--scenario: two routes have the same name; give each scenario its own `name`")
