@@ -384,20 +384,30 @@ class HoldingPolicy(NoControlPolicy):
                 event = bus.arrival_s
             else:
                 leader, event = leader_ready, t
-            forward = self.forward_headway_s(bus.stop, event, leader)
-            hold = self.hold_s(state, bus, forward)
-            if self.only_between_buses and not self.has_neighbours(state, bus):
-                hold = 0.0
-            self._release_at[bus.index] = t + hold
-            self.holds.append((bus.index, bus.stop, t, hold))
-            released = self._released.setdefault(bus.stop, {})
-            first = t + hold
-            if leader is not None and leader[0] == event:
-                lead = released.get(leader[1])
-                if lead is not None and lead[0] == event:
-                    first = lead[2]
-            released[bus.index] = (event, t + hold, first)
+            self._release_at[bus.index] = t + self.decide_hold(state, bus, event, leader)
         return super().decide(state)
+
+    def decide_hold(self, state: PlantState, bus: BusState, event_s: int, leader: tuple[int, int] | None) -> float:
+        """Decide and record the hold of ``bus``, first ready at its control stop at ``state.t_s``.
+
+        ``event_s`` is the bus's event there (``measure_at``) and ``leader`` the (second, bus) of the
+        event before it at the stop, None for the first bus there (:meth:`forward_headway_s`). The
+        hold is recorded for the same-second rule of the buses after it, so a caller that decides
+        holds itself (the holding env's rule agent) gets the rule's holds by calling this.
+        """
+        t = state.t_s
+        hold = self.hold_s(state, bus, self.forward_headway_s(bus.stop, event_s, leader))
+        if self.only_between_buses and not self.has_neighbours(state, bus):
+            hold = 0.0
+        self.holds.append((bus.index, bus.stop, t, hold))
+        released = self._released.setdefault(bus.stop, {})
+        first = t + hold
+        if leader is not None and leader[0] == event_s:
+            lead = released.get(leader[1])
+            if lead is not None and lead[0] == event_s:
+                first = lead[2]
+        released[bus.index] = (event_s, t + hold, first)
+        return hold
 
     def _release(self, state: PlantState, bus: BusState) -> bool:
         if not is_ready(self.model, state, bus):
@@ -627,11 +637,23 @@ class ScheduleHoldingPolicy(_SlackRule):
                 if self._seen_dev.get(bus.index) == visit:
                     continue
                 self._seen_dev[bus.index] = visit
-                virtual = self.virtual_schedule(bus)
-                dev = 0.0 if virtual is None else bus.arrival_s - virtual[0]
                 self._leader_dev[bus.index] = self._arrival_dev.get(bus.stop, 0.0)
-                self._arrival_dev[bus.stop] = dev
+                self._arrival_dev[bus.stop] = self.arrival_lateness_s(bus)
         return super().decide(state)
+
+    def arrival_lateness_s(self, bus: BusState) -> float:
+        """``e_a``: the bus's arrival at its stop minus the virtual schedule's (0 without a schedule)."""
+        virtual = self.virtual_schedule(bus)
+        return 0.0 if virtual is None else bus.arrival_s - virtual[0]
+
+    def note_leader(self, bus: BusState, leader: BusState | None) -> None:
+        """Record the arrival lateness of the bus before ``bus`` at its stop, for a caller that decides holds itself.
+
+        The arrival form weighs the leader's lateness at its arrival; :meth:`decide` records it every
+        second, and the holding env's rule agent, which sees only decisions, passes the leader as it
+        arrived (its state then, ``None`` for the first bus at the stop: lateness 0).
+        """
+        self._leader_dev[bus.index] = 0.0 if leader is None else self.arrival_lateness_s(leader)
 
     def beta_at(self, stop: int, t_s: int) -> float:
         """``beta``: the given one, or the stop's mean arrival rate over the boarding door's mean rate."""
