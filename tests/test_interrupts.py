@@ -30,10 +30,18 @@ COMPARE = ["--scenario", "bellaire", "--policies", "baseline,lookahead", "--runs
 TIMING_COLUMNS = {"wall_s", "cpu_s"}
 
 
+# The command as a terminal's foreground job runs it: Ctrl-C raises KeyboardInterrupt. A process
+# started with SIGINT ignored (the suite run as a background job: a shell ignores SIGINT in its
+# background jobs, and every child inherits that) rightly keeps ignoring it, so the child is given
+# Python's own handler first, whatever the suite inherited.
+_AS_A_FOREGROUND_JOB = ("import runpy, signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+                        "runpy.run_module('safestop.cli.main', run_name='__main__', alter_sys=True)")
+
+
 def _start(argv: list[str], cwd: Path) -> subprocess.Popen[bytes]:
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).parents[1] / "src"),
                                                         os.environ.get("PYTHONPATH", "")])}
-    return subprocess.Popen([sys.executable, "-m", "safestop.cli.main", *argv], cwd=cwd, env=env,
+    return subprocess.Popen([sys.executable, "-c", _AS_A_FOREGROUND_JOB, *argv], cwd=cwd, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
 
 
