@@ -10,7 +10,7 @@ LOCK := $(VENV)/bin/uv pip compile -q --universal --python-version 3.11 --genera
 	pyproject.toml requirements/build.in
 TEST_EXTRAS := --extra test --extra sumo --extra gtfs --extra serve --extra rl --extra dev
 
-.PHONY: run test test-all bench lint lock clean
+.PHONY: run test test-all bench lint lock sb3 clean
 
 $(VENV)/.base: requirements/run.lock pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,6 +21,14 @@ $(VENV)/.base: requirements/run.lock pyproject.toml
 $(VENV)/.test: $(VENV)/.base requirements/test.lock
 	$(PIP) --require-hashes -r requirements/test.lock
 	touch $@
+
+# The example agent's training extra (Stable-Baselines3, sb3-contrib, torch), from its own lock; the
+# suite and the package never need it.
+$(VENV)/.sb3: $(VENV)/.test requirements/sb3.lock
+	$(PIP) --require-hashes -r requirements/sb3.lock
+	touch $@
+
+sb3: $(VENV)/.sb3
 
 run: $(VENV)/.base
 	$(VENV)/bin/safestop reproduce --scenario bellaire --runs 20 --horizons 4-9 --seed 0 --overwrite --out out/reproduce
@@ -37,12 +45,13 @@ test-all: $(VENV)/.test
 # Refresh the lock to today's newest releases within pyproject.toml's ranges, then run the whole
 # suite in a new environment built from it; a refresh that breaks a test is put back.
 lock: $(VENV)/.test
-	cp requirements/run.lock requirements/run.lock.old && cp requirements/test.lock requirements/test.lock.old
+	cp requirements/run.lock requirements/run.lock.old && cp requirements/test.lock requirements/test.lock.old && cp requirements/sb3.lock requirements/sb3.lock.old
 	$(LOCK) $(TEST_EXTRAS) -o requirements/test.lock --upgrade
 	$(LOCK) -c requirements/test.lock -o requirements/run.lock --upgrade  # the same versions, fewer packages
+	$(LOCK) --extra sb3 -c requirements/test.lock -o requirements/sb3.lock --upgrade  # the training extra
 	rm -rf .venv-lock
 	if $(MAKE) test-all VENV=.venv-lock; then rm requirements/*.old; \
-	else mv requirements/run.lock.old requirements/run.lock; mv requirements/test.lock.old requirements/test.lock; \
+	else mv requirements/run.lock.old requirements/run.lock; mv requirements/test.lock.old requirements/test.lock; mv requirements/sb3.lock.old requirements/sb3.lock; \
 	  echo "the refreshed lock fails the suite: kept the old one"; exit 1; fi
 	rm -rf .venv-lock
 

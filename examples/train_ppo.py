@@ -1,7 +1,8 @@
 r"""Train PPO on a headline RL task for a few minutes and score it beside the constant agents and both DPs.
 
-Needs the ``sb3`` extra (``pip install "safestop[sb3]"``; Stable-Baselines3 and torch, a CPU build
-is enough; sb3-contrib for ``--algo maskable-ppo`` is in it too).
+Needs the ``sb3`` extra (``make sb3`` installs it from requirements/sb3.lock, or ``pip install
+"safestop[sb3]"``; Stable-Baselines3 and torch, a CPU build is enough; sb3-contrib for ``--algo
+maskable-ppo`` is in it too).
 Run from the repository's root::
 
     python examples/train_ppo.py --task bellaire-peak-headway --minutes 20 --runs 5 --out out/rl-ppo

@@ -51,7 +51,7 @@ def _requirements(extras: tuple[str, ...]) -> list[Requirement]:
     return reqs
 
 
-@pytest.mark.parametrize(("lock", "extras"), [("run.lock", ()), ("test.lock", LOCKED_EXTRAS)])
+@pytest.mark.parametrize(("lock", "extras"), [("run.lock", ()), ("test.lock", LOCKED_EXTRAS), ("sb3.lock", ("sb3",))])
 def test_every_dependency_is_pinned_in_range_with_hashes(lock: str, extras: tuple[str, ...]) -> None:
     pins = _pins(lock)
     for req in _requirements(extras):
@@ -70,3 +70,11 @@ def test_the_run_lock_is_the_test_lock_less_the_extras() -> None:
     run, test = _pins("run.lock"), _pins("test.lock")
     for name, (version, _) in run.items():
         assert name in test and test[name][0] == version, f"{name}: run.lock has {version}, test.lock {test.get(name)}"
+
+
+def test_the_training_lock_keeps_the_test_locks_versions() -> None:
+    # make sb3 installs it over the suite's environment: a package in both must not move
+    sb3, test = _pins("sb3.lock"), _pins("test.lock")
+    for name, (version, _) in sb3.items():
+        if name in test:
+            assert test[name][0] == version, f"{name}: sb3.lock has {version}, test.lock {test[name][0]}"
