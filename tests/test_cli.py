@@ -8,20 +8,9 @@ from typing import Any
 import pytest
 import tomli_w
 
-from safestop.cli.main import main
+from cli_support import run_cli
 from safestop.model.builtin import BUILTIN_SCENARIOS, _bellaire, builtin_scenario
 from safestop.model.scenario import Scenario
-
-
-def run_cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
-    """Exit status, stdout and stderr of ``safestop argv...``."""
-    try:
-        main(list(argv))
-        code = 0
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def assert_one_line_error(code: int, err: str, *names: str) -> None:

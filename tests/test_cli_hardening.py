@@ -17,7 +17,8 @@ from typing import Any
 import pytest
 import tomli_w
 
-from safestop.cli.main import command, main
+from cli_support import run_cli
+from safestop.cli.main import command
 from safestop.io import MARKER, check_out, read_input_file
 from safestop.model.builtin import _bellaire
 
@@ -32,17 +33,6 @@ seeds = [0]
 
 
 # --- helpers -----------------------------------------------------------------------------------
-def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
-    """Exit status, stdout and stderr of ``safestop argv...`` run in this process."""
-    try:
-        main(list(argv))
-        code = 0
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
 def snapshot(folder: Path, leave_out: Path | None = None) -> dict[str, tuple[int, str]]:
     """Every entry under ``folder`` (but ``leave_out``): its mode and a hash of its content."""
     found: dict[str, tuple[int, str]] = {}
@@ -57,7 +47,7 @@ def snapshot(folder: Path, leave_out: Path | None = None) -> dict[str, tuple[int
 
 def refused(capsys: pytest.CaptureFixture[str], line: str, *argv: str) -> None:
     """``argv`` exits 2 with exactly ``line`` on stderr, nothing on stdout."""
-    code, out, err = run(capsys, *argv)
+    code, out, err = run_cli(capsys, *argv)
     assert (code, err) == (2, f"safestop: {line}\n"), (code, err)
     assert out == ""
 
@@ -103,7 +93,7 @@ def test_a_folder_of_user_files_is_refused_and_untouched(tmp_path, capsys, name)
 def test_sweep_report_refuses_a_folder_of_user_files(tmp_path, capsys):
     (tmp_path / "sweep.toml").write_text(SMALL_SWEEP, encoding="utf-8")
     store = tmp_path / "store"
-    assert run(capsys, "sweep", "run", str(tmp_path / "sweep.toml"), "--out", str(store), "--scheduler",
+    assert run_cli(capsys, "sweep", "run", str(tmp_path / "sweep.toml"), "--out", str(store), "--scheduler",
                "synchronous")[0] == 0
     mine = tmp_path / "mine"
     mine.mkdir()
@@ -129,7 +119,7 @@ def test_out_dot_dotdot_and_empty_are_one_line(tmp_path, capsys, monkeypatch, ou
 def test_an_earlier_output_is_replaced_only_with_overwrite(tmp_path, capsys):
     out = tmp_path / "run"
     argv = [*FOLDER_COMMANDS["simulate"], "--out", str(out)]
-    assert run(capsys, *argv)[0] == 0
+    assert run_cli(capsys, *argv)[0] == 0
     assert json.loads((out / MARKER).read_text())["command"] == "simulate"
     before = snapshot(tmp_path)
     refused(capsys, f"--out {out} holds an earlier output of `safestop simulate`; add --overwrite to replace it", *argv)
@@ -137,7 +127,7 @@ def test_an_earlier_output_is_replaced_only_with_overwrite(tmp_path, capsys):
     # another command does not take it either
     refused(capsys, f"--out {out} is not empty and holds the output of `safestop simulate`; choose a new or empty "
                     "folder", *FOLDER_COMMANDS["compare"], "--out", str(out), "--overwrite")
-    assert run(capsys, *argv, "--seed", "1", "--overwrite")[0] == 0
+    assert run_cli(capsys, *argv, "--seed", "1", "--overwrite")[0] == 0
     assert json.loads((out / "summary.json").read_text())["seed"] == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no temporary, no old copy left
 
@@ -145,7 +135,7 @@ def test_an_earlier_output_is_replaced_only_with_overwrite(tmp_path, capsys):
 def test_a_read_only_folder_is_neither_replaced_nor_changed(tmp_path, capsys):
     out = tmp_path / "run"
     argv = [*FOLDER_COMMANDS["simulate"], "--out", str(out)]
-    assert run(capsys, *argv)[0] == 0
+    assert run_cli(capsys, *argv)[0] == 0
     out.chmod(0o555)
     try:
         before = snapshot(tmp_path)
@@ -163,16 +153,16 @@ def test_a_sweep_store_belongs_to_one_sweep(tmp_path, capsys):
     other.write_text(SMALL_SWEEP.replace('name = "tiny"', 'name = "other"').replace("[0]", "[1]"), encoding="utf-8")
     store = tmp_path / "store"
     sync = ["--scheduler", "synchronous"]
-    assert run(capsys, "sweep", "run", str(first), "--out", str(store), *sync)[0] == 0
+    assert run_cli(capsys, "sweep", "run", str(first), "--out", str(store), *sync)[0] == 0
     before = snapshot(tmp_path)
     refused(capsys, f"--out {store} holds another sweep (tiny); choose another folder, or add --overwrite to "
                     "replace it", "sweep", "run", str(other), "--out", str(store), *sync)
     assert snapshot(tmp_path) == before
     # the same sweep resumes (nothing left to run), a comment does not make it another sweep
     first.write_text("# the same sweep\n" + SMALL_SWEEP, encoding="utf-8")
-    code, out, _ = run(capsys, "sweep", "run", str(first), "--out", str(store), *sync)
+    code, out, _ = run_cli(capsys, "sweep", "run", str(first), "--out", str(store), *sync)
     assert code == 0 and "1 of 1 runs done (0 now" in out
-    code, out, _ = run(capsys, "sweep", "run", str(other), "--out", str(store), *sync, "--overwrite")
+    code, out, _ = run_cli(capsys, "sweep", "run", str(other), "--out", str(store), *sync, "--overwrite")
     assert code == 0 and "1 of 1 runs done (1 now" in out
     assert json.loads((store / MARKER).read_text())["name"] == "other"
 
@@ -186,14 +176,14 @@ def test_a_dead_writers_temporaries_are_removed_a_live_ones_kept(tmp_path, capsy
     (tmp_path / f".run.old-{dead}").mkdir()
     (tmp_path / f".run.{live}.def.tmp").mkdir()
     (tmp_path / ".notes.txt").write_text("not a temporary", encoding="utf-8")
-    assert run(capsys, *FOLDER_COMMANDS["simulate"], "--out", str(tmp_path / "run"))[0] == 0
+    assert run_cli(capsys, *FOLDER_COMMANDS["simulate"], "--out", str(tmp_path / "run"))[0] == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([".notes.txt", f".run.{live}.def.tmp", "run"])
 
 
 def test_outputs_get_the_umask_permissions(tmp_path, capsys):
     old = os.umask(0o022)
     try:
-        assert run(capsys, "simulate", "--duration", "30", "--out", str(tmp_path / "run"))[0] == 0
+        assert run_cli(capsys, "simulate", "--duration", "30", "--out", str(tmp_path / "run"))[0] == 0
     finally:
         os.umask(old)
     out = tmp_path / "run"
@@ -202,7 +192,7 @@ def test_outputs_get_the_umask_permissions(tmp_path, capsys):
     (tmp_path / "sweep.toml").write_text(SMALL_SWEEP, encoding="utf-8")
     old = os.umask(0o022)
     try:
-        assert run(capsys, "sweep", "run", str(tmp_path / "sweep.toml"), "--out", str(tmp_path / "store"),
+        assert run_cli(capsys, "sweep", "run", str(tmp_path / "sweep.toml"), "--out", str(tmp_path / "store"),
                    "--scheduler", "synchronous")[0] == 0
     finally:
         os.umask(old)
@@ -267,7 +257,7 @@ def test_a_run_that_does_not_fit_in_memory_is_refused_before_it_starts(tmp_path,
     monkeypatch.setattr("safestop.model.limits.available_memory_bytes", lambda: 512 * 2**20)
     path = scenario_file(tmp_path, timetable__service_span_s=604_800)
     before = snapshot(tmp_path)
-    code, out, err = run(capsys, "simulate", "--scenario", str(path), "--duration", "604800", "--out",
+    code, out, err = run_cli(capsys, "simulate", "--scenario", str(path), "--duration", "604800", "--out",
                          str(tmp_path / "run"))
     assert code == 2 and err.count("\n") == 1 and out == ""
     assert err.startswith("safestop: a run of bellaire would need about ")
@@ -298,7 +288,7 @@ def test_a_string_or_bool_where_a_number_belongs_names_the_field(tmp_path, capsy
 def test_an_integer_where_a_real_belongs_is_fine(tmp_path, capsys):
     path = scenario_file(tmp_path, route__loop_length_m=2400)
     assert "loop_length_m = 2400\n" in path.read_text()
-    code, out, _ = run(capsys, "scenario", "validate", str(path))
+    code, out, _ = run_cli(capsys, "scenario", "validate", str(path))
     assert code == 0 and out.startswith("ok: ")
 
 
@@ -351,7 +341,7 @@ def test_a_long_description_prints_in_linear_time(tmp_path, capsys):
     # Rich's highlighter was the quadratic step: 20 000 characters took 3 s, 100 000 over a minute
     path = scenario_file(tmp_path, description="y" * 10_000)
     start = time.perf_counter()
-    code, out, _ = run(capsys, "scenario", "show", str(path))
+    code, out, _ = run_cli(capsys, "scenario", "show", str(path))
     assert code == 0 and "y" * 10_000 in out
     assert time.perf_counter() - start < 5
 
@@ -396,11 +386,11 @@ def test_compare_with_one_run_is_refused(tmp_path, capsys):
 def test_a_scenario_and_a_sweep_with_a_byte_order_mark_are_read(tmp_path, capsys):
     path = scenario_file(tmp_path)
     path.write_bytes(b"\xef\xbb\xbf" + path.read_bytes())
-    code, out, _ = run(capsys, "scenario", "validate", str(path))
+    code, out, _ = run_cli(capsys, "scenario", "validate", str(path))
     assert code == 0 and out.startswith("ok: ")
     sweep = tmp_path / "sweep.toml"
     sweep.write_bytes(b"\xef\xbb\xbf" + SMALL_SWEEP.encode())
-    code, out, _ = run(capsys, "sweep", "validate", str(sweep))
+    code, out, _ = run_cli(capsys, "sweep", "validate", str(sweep))
     assert code == 0 and out.startswith("ok: ")
 
 
@@ -413,7 +403,8 @@ def test_a_duration_past_the_service_is_refused_without_allow_idle(tmp_path, cap
     refused(capsys, line, "compare", "--runs", "2", "--policies", "baseline", "--scenario", "bellaire",
             "--duration", "9000", "--out", str(out))
     assert snapshot(tmp_path) == before
-    code, _, err = run(capsys, "simulate", "--duration", "9000", "--figures", "none", "--allow-idle", "--out", str(out))
+    code, _, err = run_cli(capsys, "simulate", "--duration", "9000", "--figures", "none", "--allow-idle",
+                           "--out", str(out))
     assert code == 0
     assert err == ("safestop: warning: --duration 9000 s runs past the end of the last trip at 4095 s: every bus "
                    "stands parked for the last 4905 s\n")
@@ -426,7 +417,7 @@ def test_a_sweep_past_the_service_needs_allow_idle(tmp_path, capsys):
                     "bus stands parked for the last 4905 s; set `allow_idle = true` to run it anyway",
             "sweep", "validate", str(path))
     path.write_text(SMALL_SWEEP.replace("duration_s = 30", "duration_s = 9000\nallow_idle = true"), encoding="utf-8")
-    assert run(capsys, "sweep", "validate", str(path))[0] == 0
+    assert run_cli(capsys, "sweep", "validate", str(path))[0] == 0
 
 
 # --- consistency -----------------------------------------------------------------------------------
@@ -443,15 +434,15 @@ def test_every_command_has_h_and_version(capsys):
     paths = _paths(command())
     assert ("simulate",) in paths and ("sweep", "run") in paths and ("gtfs", "import") in paths
     for path in paths:
-        code, out, _ = run(capsys, *path, "-h")
+        code, out, _ = run_cli(capsys, *path, "-h")
         assert code == 0 and out.startswith("Usage: safestop"), path
         assert "…" not in out, path  # plain help wraps, never cuts
-        code, out, _ = run(capsys, *path, "--version")
+        code, out, _ = run_cli(capsys, *path, "--version")
         assert (code, out) == (0, f"safestop {version('safestop')}\n"), path
 
 
 def test_flags_mean_the_same_everywhere(capsys):
-    helps = {name: run(capsys, name, "-h")[1] for name in ("simulate", "compare", "reproduce")}
+    helps = {name: run_cli(capsys, name, "-h")[1] for name in ("simulate", "compare", "reproduce")}
     for name, text in helps.items():
         for flag in ("--seed", "--duration", "--figures", "--out", "--overwrite", "--allow-idle"):
             assert flag in text, (name, flag)
@@ -475,17 +466,17 @@ def test_messages_name_the_field_in_the_users_words(tmp_path, capsys):
 
 
 def test_tables_are_plain_columns_when_piped(capsys):
-    code, out, _ = run(capsys, "sweep", "list")
+    code, out, _ = run_cli(capsys, "sweep", "list")
     assert code == 0 and "…" not in out
     header, row = out.splitlines()[:2]
     assert header.split() == ["sweep", "description", "size"]
     assert "one at a time, against the timetable-following baseline." in row
-    code, out, _ = run(capsys, "scenario", "list")
+    code, out, _ = run_cli(capsys, "scenario", "list")
     assert code == 0 and "…" not in out and "bellaire-peak" in out
 
 
 def test_compare_prints_its_table_whole(tmp_path, capsys):
-    code, out, _ = run(capsys, "compare", "--runs", "2", "--duration", "60", "--policies", "baseline,no-control",
+    code, out, _ = run_cli(capsys, "compare", "--runs", "2", "--duration", "60", "--policies", "baseline,no-control",
                        "--no-timing", "--out", str(tmp_path / "cmp"))
     assert code == 0 and "…" not in out
     assert out.splitlines()[1].split("  ")[0] == "policy"

@@ -17,9 +17,10 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from cli_support import run_cli
 from fingerprints import POLICIES as FINGERPRINTED
 from fingerprints import policy_name
-from safestop.cli.main import app, main
+from safestop.cli.main import app
 from safestop.errors import FieldError
 from safestop.model.plant import PlantModel, PlantState
 from safestop.model.scenario import Scenario
@@ -74,18 +75,8 @@ def toys() -> Iterator[None]:
         MEASURES.pop(TOY_MEASURE.key)
 
 
-def cli(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
-    try:
-        main(list(argv))
-        code = 0
-    except SystemExit as exc:
-        code = int(exc.code or 0)
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
 def test_the_toy_is_in_safestop_policies(toys: None, capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, _ = cli(capsys, "policies")
+    code, out, _ = run_cli(capsys, "policies")
     assert code == 0
     row = next(line for line in out.splitlines() if line.split()[:1] == ["rank"])
     assert row.split()[:4] == ["rank", "integer", "2", "from"] and "which feasible level to take" in row
@@ -96,7 +87,7 @@ def test_the_toy_is_in_safestop_policies(toys: None, capsys: pytest.CaptureFixtu
 def test_simulate_runs_the_toy_and_records_its_name_and_measure(toys: None, tmp_path: Path,
                                                                 capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "sim"
-    code, printed, err = cli(capsys, "simulate", "--policy", "toy:rank=1", "--duration", str(DURATION),
+    code, printed, err = run_cli(capsys, "simulate", "--policy", "toy:rank=1", "--duration", str(DURATION),
                              "--figures", "none", "--no-timing", "--out", str(out))
     assert code == 0, err
     summary = json.loads((out / "summary.json").read_text())
@@ -104,7 +95,7 @@ def test_simulate_runs_the_toy_and_records_its_name_and_measure(toys: None, tmp_
     share = summary["measures"]["toy_boarded_share"]
     assert 0.0 <= share <= 1.0
     assert f"{share:.3f} of riders boarded (toy)" in printed
-    code, _, err = cli(capsys, "simulate", "--policy", "toy:rank=9", "--out", str(tmp_path / "bad"))
+    code, _, err = run_cli(capsys, "simulate", "--policy", "toy:rank=9", "--out", str(tmp_path / "bad"))
     assert code == 2 and err == "safestop: --policy toy: `rank` must be from 0 to 3, got 9\n"
     assert not (tmp_path / "bad").exists()
 
@@ -112,7 +103,7 @@ def test_simulate_runs_the_toy_and_records_its_name_and_measure(toys: None, tmp_
 def test_compare_and_its_report_show_the_toy_and_its_measure(toys: None, tmp_path: Path,
                                                              capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "cmp"
-    code, printed, err = cli(capsys, "compare", "--scenario", "bellaire", "--policies", "baseline,toy:rank=1",
+    code, printed, err = run_cli(capsys, "compare", "--scenario", "bellaire", "--policies", "baseline,toy:rank=1",
                              "--runs", "2", "--duration", str(DURATION), "--workers", "1", "--no-timing",
                              "--out", str(out))
     assert code == 0, err
@@ -124,7 +115,7 @@ def test_compare_and_its_report_show_the_toy_and_its_measure(toys: None, tmp_pat
     assert len(toy) == 1 and toy[0]["runs"] == 2 and 0.0 <= toy[0]["mean"] <= 1.0
     summary = json.loads((out / "runs" / "toy_rank=1" / "seed-0" / "summary.json").read_text())
     assert summary["policy"]["name"] == "toy"
-    code, _, err = cli(capsys, "compare", "--policies", "baseline,toy:rank=-1", "--runs", "2",
+    code, _, err = run_cli(capsys, "compare", "--policies", "baseline,toy:rank=-1", "--runs", "2",
                        "--out", str(tmp_path / "bad"))
     assert code == 2 and err == "safestop: --policies toy: `rank` must be from 0 to 3, got -1\n"
 
@@ -134,12 +125,12 @@ def test_sweep_plan_sweeps_the_toys_parameter(toys: None, tmp_path: Path, capsys
     sweep.write_text(f'name = "toy"\nscenario = "bellaire"\nduration_s = {DURATION}\nrecord_timing = false\n'
                      'policies = [{ name = "toy" }]\nseeds = [0]\n[[grid]]\n"policy.toy.rank" = [0, 1]\n',
                      encoding="utf-8")
-    code, out, err = cli(capsys, "sweep", "plan", str(sweep), "--calibration-s", "20", "--workers", "1")
+    code, out, err = run_cli(capsys, "sweep", "plan", str(sweep), "--calibration-s", "20", "--workers", "1")
     assert code == 0, err
     assert "2 parameter point(s) x 1 policy x 1 seed(s) = 2 runs" in out and "varies policy.toy.rank" in out
     assert "calibration: toy takes" in out
     sweep.write_text(sweep.read_text().replace("[0, 1]", "[0, 7]"), encoding="utf-8")
-    code, _, err = cli(capsys, "sweep", "plan", str(sweep), "--no-calibrate")
+    code, _, err = run_cli(capsys, "sweep", "plan", str(sweep), "--no-calibrate")
     assert code == 2 and err.rstrip("\n").endswith("toy: `rank` must be from 0 to 3, got 7"), err
 
 
@@ -193,12 +184,12 @@ def toy_plant() -> Iterator[None]:
 def test_simulate_and_a_sweep_run_on_the_toy_plant(toy_plant: None, tmp_path: Path,
                                                    capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "sim"
-    code, _, err = cli(capsys, "simulate", "--backend", "toy-plant", "--duration", str(DURATION), "--figures", "none",
-                       "--no-timing", "--out", str(out))
+    code, _, err = run_cli(capsys, "simulate", "--backend", "toy-plant", "--duration", str(DURATION),
+                           "--figures", "none", "--no-timing", "--out", str(out))
     assert code == 0, err
     assert (out / "toy-plant.txt").read_text() == f"{DURATION} steps\n"  # its own file, in the run folder
     reference = tmp_path / "ref"
-    code, _, err = cli(capsys, "simulate", "--duration", str(DURATION), "--figures", "none", "--no-timing",
+    code, _, err = run_cli(capsys, "simulate", "--duration", str(DURATION), "--figures", "none", "--no-timing",
                        "--out", str(reference))
     assert code == 0, err
     # the same model: the same tables as the built-in plant's
@@ -207,12 +198,13 @@ def test_simulate_and_a_sweep_run_on_the_toy_plant(toy_plant: None, tmp_path: Pa
     sweep = tmp_path / "plant.toml"
     sweep.write_text(f'name = "p"\nbackend = "toy-plant"\nduration_s = {DURATION}\npolicies = ["baseline"]\n'
                      "seeds = [0]\n", encoding="utf-8")
-    code, _, err = cli(capsys, "sweep", "validate", str(sweep))
+    code, _, err = run_cli(capsys, "sweep", "validate", str(sweep))
     assert code == 0, err
-    code, _, err = cli(capsys, "simulate", "--backend", "toy-plant", "--traffic", "light", "--out", str(tmp_path / "b"))
+    code, _, err = run_cli(capsys, "simulate", "--backend", "toy-plant", "--traffic", "light",
+                           "--out", str(tmp_path / "b"))
     assert code == 2 and err == ("safestop: --traffic light needs the sumo backend (the toy-plant plant has no "
                                  "street traffic)\n"), err
-    code, _, err = cli(capsys, "simulate", "--backend", "nosuch", "--out", str(tmp_path / "c"))
+    code, _, err = run_cli(capsys, "simulate", "--backend", "nosuch", "--out", str(tmp_path / "c"))
     assert code == 2 and err == "safestop: --backend must be one of builtin, sumo, toy-plant, got 'nosuch'\n", err
 
 
@@ -237,12 +229,12 @@ def toy_cmd() -> Iterator[None]:
 
 def test_a_new_command_runs_and_words_the_librarys_errors_with_flags(toy_cmd: None,
                                                                      capsys: pytest.CaptureFixture[str]) -> None:
-    code, out, err = cli(capsys, "toy-command", "--policy", "forward-headway:gain=0.4")
+    code, out, err = run_cli(capsys, "toy-command", "--policy", "forward-headway:gain=0.4")
     assert code == 0 and out == "forward-headway [('gain', 0.4)]\n", err
     with pytest.raises(FieldError) as info:
         toy_command("forward-headway:gain=2")
     assert info.value.field == "policy" and "--" not in str(info.value)
-    code, _, err = cli(capsys, "toy-command", "--policy", "forward-headway:gain=2")
+    code, _, err = run_cli(capsys, "toy-command", "--policy", "forward-headway:gain=2")
     assert code == 2 and err == f"safestop: --policy {info.value.reason}\n", err
-    code, out, _ = cli(capsys, "--help")
+    code, out, _ = run_cli(capsys, "--help")
     assert "toy-command" in out

@@ -28,6 +28,17 @@ def small_corridor():
     return corridor_scenario(stops=6, hours=1.0)
 
 
+def run_rule_agent(agent: HoldingRuleAgent, sc: Scenario, *, seed: int, duration_s: int) -> BusHoldingEnv:
+    """One episode of the rule agent in the env on the scenario as the rule runs it; the env, at its end."""
+    env = BusHoldingEnv(agent.policy.adapt_scenario(sc), duration_s=duration_s, plant_info=True)
+    obs, info = env.reset(seed=seed)
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(agent(obs, info))
+        done = terminated or truncated
+    return env
+
+
 # --- the holding environment -----------------------------------------------------------------------
 def test_the_holding_env_passes_gymnasiums_checker_and_pettingzoos_parallel_api_test():
     check_env(BusHoldingEnv(small_corridor(), duration_s=1500), skip_render_check=True)
@@ -73,12 +84,7 @@ def test_holding_rules_as_agents_give_compares_tables_exactly():
     for spec in specs:
         for record in result.runs(spec.label):
             agent = HoldingRuleAgent(spec.name, **dict(spec.params))
-            env = BusHoldingEnv(agent.policy.adapt_scenario(sc), duration_s=1800, plant_info=True)
-            obs, info = env.reset(seed=record.seed)
-            done = False
-            while not done:
-                obs, _, terminated, truncated, info = env.step(agent(obs, info))
-                done = terminated or truncated
+            env = run_rule_agent(agent, sc, seed=record.seed, duration_s=1800)
             mine = env.result(agent.describe())
             assert mine.summary == record.summary, (spec.label, record.seed)
             pd.testing.assert_frame_equal(headway_table(mine.tables["departures"]), record.headways, check_exact=True)
@@ -109,12 +115,7 @@ def test_tied_buses_in_the_env_follow_the_rules_same_second_rule():
         largest_group = 0
         for record in result.runs(spec.label):
             agent = HoldingRuleAgent(spec.name, **dict(spec.params))
-            env = BusHoldingEnv(agent.policy.adapt_scenario(sc), duration_s=1800, plant_info=True)
-            obs, info = env.reset(seed=record.seed)
-            done = False
-            while not done:
-                obs, _, terminated, truncated, info = env.step(agent(obs, info))
-                done = terminated or truncated
+            env = run_rule_agent(agent, sc, seed=record.seed, duration_s=1800)
             assert env.result(agent.describe()).summary == record.summary, (spec.label, record.seed)
             ties = Counter((stop, t) for _, stop, t, _ in agent.policy.holds)
             largest_group = max(largest_group, *ties.values())
