@@ -20,10 +20,11 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from cli_support import run_cli
 from safestop.cli.main import main
 from safestop.io import MARKER, NAME_SPARE
 from safestop.model.builtin import load_scenario
-from test_cli_hardening import SMALL_SWEEP, refused, run, scenario_file, snapshot
+from test_cli_hardening import SMALL_SWEEP, refused, scenario_file, snapshot
 from test_gtfs_real_routes import DATE, ring_feed, write_feed
 
 SIMULATE = ["simulate", "--duration", "120", "--figures", "none"]
@@ -59,7 +60,7 @@ def at_most(seconds: int) -> Iterator[None]:
 @pytest.mark.parametrize("argv", [SIMULATE, COMPARE], ids=["simulate", "compare"])
 def test_an_earlier_output_holding_a_users_file_is_refused_with_or_without_overwrite(tmp_path, capsys, argv):
     out = tmp_path / "out"
-    assert run(capsys, *argv, "--out", str(out))[0] == 0
+    assert run_cli(capsys, *argv, "--out", str(out))[0] == 0
     (out / "notes.txt").write_text("notes\n", encoding="utf-8")
     (out / "mine").mkdir()
     before = snapshot(tmp_path)
@@ -72,7 +73,7 @@ def test_an_earlier_output_holding_a_users_file_is_refused_with_or_without_overw
     # moved out, the earlier output is replaced as before
     (out / "notes.txt").unlink()
     (out / "mine").rmdir()
-    assert run(capsys, *argv, "--out", str(out), "--overwrite")[0] == 0
+    assert run_cli(capsys, *argv, "--out", str(out), "--overwrite")[0] == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
@@ -82,7 +83,7 @@ def test_a_sweep_store_holding_a_users_file_is_not_replaced_by_another_sweep(tmp
     other.write_text(SMALL_SWEEP.replace('name = "tiny"', 'name = "other"').replace("[0]", "[1]"), encoding="utf-8")
     store = tmp_path / "store"
     sync = ["--scheduler", "synchronous"]
-    assert run(capsys, "sweep", "run", str(first), "--out", str(store), *sync)[0] == 0
+    assert run_cli(capsys, "sweep", "run", str(first), "--out", str(store), *sync)[0] == 0
     (store / "notes.txt").write_text("mine", encoding="utf-8")
     before = snapshot(tmp_path)
     refused(capsys, f"--out {store} holds another sweep (tiny) and 1 file(s) safestop did not write (notes.txt); "
@@ -93,7 +94,7 @@ def test_a_sweep_store_holding_a_users_file_is_not_replaced_by_another_sweep(tmp
 
 def test_an_output_of_an_older_safestop_that_lists_no_files_is_not_replaced(tmp_path, capsys):
     out = tmp_path / "out"
-    assert run(capsys, *SIMULATE, "--out", str(out))[0] == 0
+    assert run_cli(capsys, *SIMULATE, "--out", str(out))[0] == 0
     marker = json.loads((out / MARKER).read_text(encoding="utf-8"))
     (out / MARKER).write_text(json.dumps({"command": marker["command"], "safestop": "0.0.9"}), encoding="utf-8")
     before = snapshot(tmp_path)
@@ -271,12 +272,12 @@ def test_compare_counts_memory_for_no_more_workers_than_runs(tmp_path, capsys, m
     monkeypatch.setattr(limits, "available_memory_bytes", lambda: int(2.5 * one))
     # 1000 workers asked, 2 runs to make: two runs at once, which fit
     out = tmp_path / "out"
-    code, printed, err = run(capsys, *COMPARE[:-2], "--workers", "1000", "--out", str(out))
+    code, printed, err = run_cli(capsys, *COMPARE[:-2], "--workers", "1000", "--out", str(out))
     assert code == 0, err
     assert f"wrote {out}" in printed and len(pd.read_csv(out / "tables" / "runs.csv")) == 2
     # 3 runs: three at once, which do not (and the line counts 3, not 1000)
     before = snapshot(tmp_path)
-    code, printed, err = run(capsys, *COMPARE[:-2], "--runs", "3", "--workers", "1000", "--out",
+    code, printed, err = run_cli(capsys, *COMPARE[:-2], "--runs", "3", "--workers", "1000", "--out",
                              str(tmp_path / "three"))
     assert (code, printed) == (2, "") and len(err.splitlines()) == 1, err
     assert " x 3 runs at once (30 s x " in err and "use fewer workers" in err, err
@@ -293,7 +294,7 @@ def test_reproduce_counts_memory_for_no_more_workers_than_runs(tmp_path, capsys,
     one = limits.estimate_run_bytes(longest.scenario, longest.duration_s, 5)
     monkeypatch.setattr(limits, "available_memory_bytes", lambda: int(1.5 * one))
     before = snapshot(tmp_path)
-    code, printed, err = run(capsys, *REPRODUCE[:-4], "--workers", "1000", "--figures", "none", "--out",
+    code, printed, err = run_cli(capsys, *REPRODUCE[:-4], "--workers", "1000", "--figures", "none", "--out",
                              str(tmp_path / "out"))
     assert (code, printed) == (2, "") and len(err.splitlines()) == 1, err
     assert f" x {len(tasks)} runs at once (" in err and len(tasks) < 1000, err
@@ -337,7 +338,7 @@ def reproduced(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_no_timing_reproduce_writes_the_same_bytes_twice(reproduced, tmp_path, capsys):
     again = tmp_path / "again"
-    assert run(capsys, *REPRODUCE, "--out", str(again))[0] == 0
+    assert run_cli(capsys, *REPRODUCE, "--out", str(again))[0] == 0
     assert snapshot(again) == snapshot(reproduced)  # every file, tables/runs.csv and reproduce.json included
     assert {"wall_s", "cpu_s"}.isdisjoint(pd.read_csv(again / "tables" / "runs.csv").columns)
 
@@ -367,7 +368,7 @@ def test_reproduce_resumes_only_sound_stored_runs_and_says_which_were_damaged(re
 
 def test_a_damaged_finished_compare_output_is_noticed(tmp_path, capsys):
     out = tmp_path / "out"
-    assert run(capsys, *COMPARE, "--out", str(out))[0] == 0
+    assert run_cli(capsys, *COMPARE, "--out", str(out))[0] == 0
     traj = out / "runs" / "baseline" / "seed-1" / "trajectory.parquet"
     traj.write_bytes(traj.read_bytes()[:-10])
     (out / "runs" / "baseline" / "seed-0" / "summary.json").unlink()
@@ -376,7 +377,7 @@ def test_a_damaged_finished_compare_output_is_noticed(tmp_path, capsys):
                     "(runs/baseline/seed-0: summary.json is missing; runs/baseline/seed-1: trajectory.parquet does "
                     "not match its checksum); add --overwrite to replace it", *COMPARE, "--out", str(out))
     assert snapshot(tmp_path) == before
-    assert run(capsys, *COMPARE, "--out", str(out), "--overwrite")[0] == 0
+    assert run_cli(capsys, *COMPARE, "--out", str(out), "--overwrite")[0] == 0
     assert traj.stat().st_size > 10 and (out / "runs" / "baseline" / "seed-0" / "summary.json").is_file()
 
 

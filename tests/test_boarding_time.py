@@ -109,7 +109,7 @@ def test_a_copy_of_a_scenario_with_boarding_times_validates_again(bellaire_data)
 
 def test_the_command_line_shows_the_boarding_times_and_refuses_bad_ones_in_one_line(bellaire_data, tmp_path,
                                                                                     capsys):
-    from test_cli import run_cli
+    from cli_support import run_cli
 
     good = tmp_path / "good.toml"
     good.write_text(_with(bellaire_data, board_time_s=TIMES).to_toml(), encoding="utf-8")

@@ -480,7 +480,8 @@ def test_where_the_riders_are_bound_can_change_the_best_level() -> None:
 
 
 def test_the_command_line_shows_the_table_and_refuses_a_bad_one(capsys: Any, tmp_path: Any) -> None:
-    from test_cli import assert_one_line_error, run_cli
+    from cli_support import run_cli
+    from test_cli import assert_one_line_error
 
     code, out, _ = run_cli(capsys, "scenario", "show", "bellaire-od")
     assert code == 0 and "alighting: origin-destination table" in out
