@@ -14,8 +14,12 @@
     env-steps), the same random agent on each env, on each of ``--vector-scenarios``: the ``Dict``
     env with the full step info, the flat env with ``step_info="mask"`` and with ``"none"``, and an
     env whose step does nothing (the vector's own cost per step, its floor, beside bare multiprocessing
-    pipes to as many echo processes; ``--only-floor`` runs these alone). Every repeat runs every
-    case once (round robin), so the rows compared share the machine's load.
+    pipes to as many echo processes; ``--only-floor`` runs these alone). ``--vector-tasks`` adds the
+    environments of named RL tasks (``safestop.envs.tasks``): a speed task's flat env with
+    ``step_info="mask"`` (what the example trains on) and ``"none"``, and the holding task's
+    ``BusHoldingEnv`` (one step per hold decision, so a step covers many simulated seconds; random
+    holds of 0-120 s, the benchmark's random agent). Every repeat runs every case once (round
+    robin), so the rows compared share the machine's load.
 
 Each figure is the median of ``--repeats`` runs of ``--episodes`` whole episodes (an hour each), per
 wall second and per CPU second of the process (``time.process_time``): on a shared, busy machine the
@@ -35,23 +39,35 @@ import gymnasium
 import numpy as np
 
 from safestop.envs import BusSpeedEnv, make_flat
+from safestop.envs.holding import BusHoldingEnv
 from safestop.envs.parallel import BusSpeedParallelEnv
+from safestop.envs.tasks import get_task
 from safestop.model.builtin import builtin_scenario
 from safestop.plants.builtin import BuiltinPlant
 
 
-def env_steps_per_s(env, episodes: int) -> tuple[float, float]:
+def env_steps_per_s(env, episodes: int, draw=None) -> tuple[float, float]:
+    """Steps a second of ``episodes`` whole episodes; actions ``draw(rng, None)``, else ``action_space.sample()``."""
     env.action_space.seed(0)
+    rng = np.random.default_rng(0)
     steps = 0
     start, cpu = time.perf_counter(), time.process_time()
     for episode in range(episodes):
         env.reset(seed=episode)
         done = False
         while not done:
-            _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+            action = env.action_space.sample() if draw is None else draw(rng, None)
+            _, _, terminated, truncated, _ = env.step(action)
             done = terminated or truncated
             steps += 1
     return steps / (time.perf_counter() - start), steps / (time.process_time() - cpu)
+
+
+def random_hold(rng: np.random.Generator, n: int | None) -> np.ndarray:
+    """A hold of 0-120 s (the benchmark's random holding agent), for one env (``n`` None) or ``n`` of a vector."""
+    if n is None:
+        return np.array([rng.uniform(0.0, 120.0)], np.float32)
+    return rng.uniform(0.0, 120.0, (n, 1)).astype(np.float32)
 
 
 def parallel_steps_per_s(env: BusSpeedParallelEnv, episodes: int) -> tuple[float, float]:
@@ -129,14 +145,29 @@ def vector_builder(scenario: str, obs: str, step_info: str):
     return lambda: BusSpeedEnv(scenario, step_info=step_info)
 
 
-def vector_steps_per_s(kind: str, n_envs: int, episodes: int, build) -> tuple[float, float]:
+def task_builder(name: str, step_info: str):
+    """The env of a row of task ``name``: a speed task's flat env with ``step_info``, or the holding env."""
+
+    def build():
+        task = get_task(name)
+        if task.kind == "holding":
+            return BusHoldingEnv(task.scenario(), duration_s=task.duration_s)
+        return make_flat(scenario=task.scenario(), bus=task.bus, duration_s=task.duration_s,
+                         operating_mode=task.operating_mode, step_info=step_info)
+
+    return build
+
+
+def vector_steps_per_s(kind: str, n_envs: int, episodes: int, build, draw=None) -> tuple[float, float]:
     """Env-steps a second of ``build()`` alone (``single``) or of a vector of ``n_envs`` (``sync``, ``async``).
 
-    A vector step of n envs is n env-steps. The CPU figure counts this process only: the async
-    workers' CPU time is in other processes.
+    A vector step of n envs is n env-steps; the vector steps until its env 0 has ended ``episodes``
+    episodes (the steps the single env runs; an episode of the holding env has as many steps as
+    decisions). Actions: ``draw(rng, n)``, else the space's ``sample()``. The CPU figure counts this
+    process only: the async workers' CPU time is in other processes.
     """
     if kind == "single":
-        return env_steps_per_s(build(), episodes)
+        return env_steps_per_s(build(), episodes, draw)
     if kind == "pipes":
         return pipe_steps_per_s(n_envs, episodes * 3600)
     from gymnasium.vector import AsyncVectorEnv, SyncVectorEnv
@@ -149,18 +180,20 @@ def vector_steps_per_s(kind: str, n_envs: int, episodes: int, build) -> tuple[fl
         vec = (AsyncVectorEnv if kind == "async" else SyncVectorEnv)([build for _ in range(n_envs)])
     vec.reset(seed=0)
     vec.action_space.seed(0)
-    config = getattr(build().unwrapped, "config", None)  # the steps of as many episodes as the single env runs
-    steps = episodes * (3600 if config is None else config.duration_s)
+    rng = np.random.default_rng(0)
+    steps = ended = 0
     start, cpu = time.perf_counter(), time.process_time()
-    for _ in range(steps):
-        vec.step(vec.action_space.sample())
+    while ended < episodes:
+        _, _, terminated, truncated, _ = vec.step(vec.action_space.sample() if draw is None else draw(rng, n_envs))
+        ended += bool(terminated[0] or truncated[0])
+        steps += 1
     wall, used = time.perf_counter() - start, time.process_time() - cpu
     vec.close()
     return steps * n_envs / wall, steps * n_envs / max(used, 1e-9)
 
 
-def vector_cases(scenario: str, n: int, floor: bool) -> dict[str, tuple[str, object]]:
-    """Label -> (kind, env builder): single, sync and async for each observation and info (and the floor)."""
+def vector_cases(scenario: str, n: int, floor: bool) -> dict[str, tuple[str, object, object]]:
+    """Label -> (kind, env builder, action draw): single, sync and async per observation and info (and the floor)."""
     cases = {}
     for obs, info in (("dict", "full"), ("flat", "mask"), ("flat", "none")) + ((("null", "none"),) if floor else ()):
         group = f"{scenario}, {obs}, step_info={info}" if obs != "null" else f"{scenario}, null env (floor)"
@@ -170,8 +203,19 @@ def vector_cases(scenario: str, n: int, floor: bool) -> dict[str, tuple[str, obj
         if obs == "null":
             kinds["pipes"] = f"bare multiprocessing pipes to {n} echo workers"
         for kind, name in kinds.items():
-            cases[f"{group}: {name}"] = (kind, vector_builder(scenario, obs, info))
+            cases[f"{group}: {name}"] = (kind, vector_builder(scenario, obs, info), None)
     return cases
+
+
+def task_cases(name: str, n: int) -> dict[str, tuple[str, object, object]]:
+    """Label -> (kind, env builder, action draw) of task ``name``'s rows: single, sync and async."""
+    kinds = {"single": "single env", "sync": f"SyncVectorEnv x {n}", "async": f"AsyncVectorEnv x {n}"}
+    if get_task(name).kind == "holding":
+        forms = (("holding env, random holds 0-120 s", "full", random_hold),)
+    else:
+        forms = (("flat, step_info=mask", "mask", None), ("flat, step_info=none", "none", None))
+    return {f"task {name}, {form}: {label}": (kind, task_builder(name, info), draw)
+            for form, info, draw in forms for kind, label in kinds.items()}
 
 
 def bare_steps_per_s(name: str, episodes: int) -> tuple[float, float]:
@@ -201,6 +245,9 @@ def main() -> None:
     parser.add_argument("--vector-envs", type=int, default=2)
     parser.add_argument("--vector-scenarios", default="bellaire",
                         help="comma-separated scenarios of the vector rows (c), e.g. bellaire,bellaire-4bus")
+    parser.add_argument("--vector-tasks", default="",
+                        help="comma-separated RL tasks whose envs join the vector rows (c), e.g. "
+                             "cairns-112-headway,corridor-35-holding,bellaire-peak-headway")
     parser.add_argument("--only-vector", action="store_true", help="only (c): single, sync and async side by side")
     parser.add_argument("--only-floor", action="store_true",
                         help="with --only-vector: only the do-nothing env's rows and the bare pipes (the floor)")
@@ -219,11 +266,16 @@ def main() -> None:
     }
     n = args.vector_envs
     vector = {}
-    for i, scenario in enumerate(args.vector_scenarios.split(",")):
-        for label, (kind, build) in vector_cases(scenario, n, floor=i == 0).items():
+    groups_of = {scenario: vector_cases(scenario, n, floor=i == 0)
+                 for i, scenario in enumerate(s for s in args.vector_scenarios.split(",") if s)}
+    for task in (t for t in args.vector_tasks.split(",") if t):
+        groups_of[f"task {task}"] = task_cases(task, n)
+    for group in groups_of.values():
+        for label, (kind, build, draw) in group.items():
             if args.only_floor and "null env" not in label:
                 continue
-            vector[label] = (lambda kind=kind, build=build: vector_steps_per_s(kind, n, args.episodes, build))
+            vector[label] = (lambda kind=kind, build=build, draw=draw: vector_steps_per_s(
+                kind, n, args.episodes, build, draw))
     cases = vector if args.only_vector else {**cases, **vector}
     runs: dict[str, list[tuple[float, float]]] = {label: [] for label in cases}
     print(f"load average before: {os.getloadavg()[0]:.2f}")

@@ -45,6 +45,37 @@ def test_the_holding_env_passes_gymnasiums_checker_and_pettingzoos_parallel_api_
     parallel_api_test(BusHoldingParallelEnv(small_corridor(), duration_s=1500), num_cycles=400)
 
 
+@pytest.mark.parametrize("vector", ["sync", "async"])
+def test_a_vector_of_holding_envs_runs_through_episode_ends(vector):
+    # the last step's info has no "bus" (no decision is left): Gymnasium's vectors stack every info
+    # key into an array typed by its first value, and a None after ints broke them at the first end
+    from gymnasium.vector import AsyncVectorEnv, SyncVectorEnv
+
+    single = BusHoldingEnv(small_corridor(), duration_s=400)
+    single.reset(seed=0)
+    steps, done, info = 0, False, {}
+    while not done:
+        _, _, terminated, truncated, info = single.step(np.array([0.0], np.float32))
+        done, steps = terminated or truncated, steps + 1
+    assert "bus" not in info and info["t_s"] == 400
+
+    def build() -> BusHoldingEnv:
+        return BusHoldingEnv(small_corridor(), duration_s=400)
+
+    vec = (SyncVectorEnv if vector == "sync" else AsyncVectorEnv)([build, build])
+    try:
+        vec.reset(seed=0)
+        ends = np.zeros(2, int)
+        buses_seen = False
+        for _ in range(2 * steps + 2):
+            _, _, terminated, truncated, infos = vec.step(np.zeros((2, 1), np.float32))
+            ends += terminated | truncated
+            buses_seen |= bool(infos.get("_bus", np.zeros(2, bool)).any())
+        assert ends[0] == 2 and ends[1] >= 1 and buses_seen
+    finally:
+        vec.close()
+
+
 @pytest.mark.parametrize(("rule", "params"), [
     ("no-control", {}),
     ("forward-headway", {}),

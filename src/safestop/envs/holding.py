@@ -239,7 +239,8 @@ class BusHoldingEnv(gym.Env[np.ndarray, np.ndarray]):
                 info["plant"] = PlantView(run.model, run.state)
                 info["holding"] = run
             return run.observe(bus), info
-        info["bus"] = None
+        # no decision is left (the episode's last step): no "bus" key, rather than None, because a
+        # vector env stacks each info key of its envs into one array typed by the first value it met
         return np.zeros(len(FEATURES), np.float32), info
 
     def step(self, action: object) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
