@@ -218,6 +218,33 @@ def task_cases(name: str, n: int) -> dict[str, tuple[str, object, object]]:
             for form, info, draw in forms for kind, label in kinds.items()}
 
 
+def lockstep_bound(build, draw, n_envs: int) -> tuple[float, float, float, float]:
+    """What a lock-step vector of ``n_envs`` could give at best: per-step CPU times of one episode per env.
+
+    Every env of a Gymnasium vector steps once per vector step, so a vector step lasts as long as its
+    slowest env's step (with free cores and no overhead at all). Runs env i on seed i in this process
+    and returns (mean CPU time of a step, median, mean of the per-step maximum over the envs, the
+    bound: n times the mean over the mean maximum, the async vector's best ratio over one env).
+    """
+    times = []
+    for index in range(n_envs):
+        env, rng = build(), np.random.default_rng(index)
+        env.action_space.seed(index)
+        env.reset(seed=index)
+        steps, done = [], False
+        while not done:
+            action = env.action_space.sample() if draw is None else draw(rng, None)
+            cpu = time.process_time()
+            _, _, terminated, truncated, _ = env.step(action)
+            steps.append(time.process_time() - cpu)
+            done = terminated or truncated
+        times.append(np.array(steps))
+    n = min(len(t) for t in times)
+    worst = np.max([t[:n] for t in times], axis=0)
+    mean = float(np.mean([t[:n].mean() for t in times]))
+    return mean, float(np.median(np.concatenate(times))), float(worst.mean()), n_envs * mean / float(worst.mean())
+
+
 def bare_steps_per_s(name: str, episodes: int) -> tuple[float, float]:
     sc = builtin_scenario(name)
     duration = sc.timetable.service_span_s
@@ -248,6 +275,9 @@ def main() -> None:
     parser.add_argument("--vector-tasks", default="",
                         help="comma-separated RL tasks whose envs join the vector rows (c), e.g. "
                              "cairns-112-headway,corridor-35-holding,bellaire-peak-headway")
+    parser.add_argument("--lockstep", action="store_true",
+                        help="with --vector-tasks: also each task env's lock-step bound for a vector (per-step CPU "
+                             "times of one episode per env, run once, outside the round robin)")
     parser.add_argument("--only-vector", action="store_true", help="only (c): single, sync and async side by side")
     parser.add_argument("--only-floor", action="store_true",
                         help="with --only-vector: only the do-nothing env's rows and the bare pipes (the floor)")
@@ -309,6 +339,13 @@ def main() -> None:
         four = rate["bare plant loop, bellaire-4bus"] / rate["BusSpeedParallelEnv, bellaire-4bus (4 agents)"]
         print(f"overhead over the bare plant loop ({name} time per step, env / bare): {one:.2f}x one bus, "
               f"{four:.2f}x four agents")
+    for task in (t for t in args.vector_tasks.split(",") if t) if args.lockstep else ():
+        for label, (kind, build, draw) in task_cases(task, n).items():
+            if kind == "single":
+                mean, median, worst, bound = lockstep_bound(build, draw, n)
+                print(f"{label.split(': ')[0]}: a step's CPU time {1e3 * mean:.3f} ms on average (median "
+                      f"{1e3 * median:.3f} ms); the slowest of {n} envs' steps {1e3 * worst:.3f} ms on average: a "
+                      f"lock-step vector of {n} gives at most {bound:.2f} times one env's steps a second")
     print(f"load average after: {os.getloadavg()[0]:.2f}")
 
 
