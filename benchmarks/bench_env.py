@@ -218,31 +218,37 @@ def task_cases(name: str, n: int) -> dict[str, tuple[str, object, object]]:
             for form, info, draw in forms for kind, label in kinds.items()}
 
 
-def lockstep_bound(build, draw, n_envs: int) -> tuple[float, float, float, float]:
+def lockstep_bound(build, draw, n_envs: int) -> tuple[float, float, float, float, np.ndarray]:
     """What a lock-step vector of ``n_envs`` could give at best: per-step CPU times of one episode per env.
 
     Every env of a Gymnasium vector steps once per vector step, so a vector step lasts as long as its
     slowest env's step (with free cores and no overhead at all). Runs env i on seed i in this process
     and returns (mean CPU time of a step, median, mean of the per-step maximum over the envs, the
-    bound: n times the mean over the mean maximum, the async vector's best ratio over one env).
+    bound: n times the mean over the mean maximum, the async vector's best ratio over one env; and
+    the simulated seconds of every step, from the step infos' ``t_s``, empty if they have none).
     """
-    times = []
+    times, seconds = [], []
     for index in range(n_envs):
         env, rng = build(), np.random.default_rng(index)
         env.action_space.seed(index)
-        env.reset(seed=index)
+        _, info = env.reset(seed=index)
+        clock = info.get("t_s")
         steps, done = [], False
         while not done:
             action = env.action_space.sample() if draw is None else draw(rng, None)
             cpu = time.process_time()
-            _, _, terminated, truncated, _ = env.step(action)
+            _, _, terminated, truncated, info = env.step(action)
             steps.append(time.process_time() - cpu)
             done = terminated or truncated
+            if clock is not None and "t_s" in info:
+                seconds.append(info["t_s"] - clock)
+                clock = info["t_s"]
         times.append(np.array(steps))
     n = min(len(t) for t in times)
     worst = np.max([t[:n] for t in times], axis=0)
     mean = float(np.mean([t[:n].mean() for t in times]))
-    return mean, float(np.median(np.concatenate(times))), float(worst.mean()), n_envs * mean / float(worst.mean())
+    return (mean, float(np.median(np.concatenate(times))), float(worst.mean()), n_envs * mean / float(worst.mean()),
+            np.array(seconds))
 
 
 def bare_steps_per_s(name: str, episodes: int) -> tuple[float, float]:
@@ -342,10 +348,13 @@ def main() -> None:
     for task in (t for t in args.vector_tasks.split(",") if t) if args.lockstep else ():
         for label, (kind, build, draw) in task_cases(task, n).items():
             if kind == "single":
-                mean, median, worst, bound = lockstep_bound(build, draw, n)
+                mean, median, worst, bound, seconds = lockstep_bound(build, draw, n)
+                span = "" if not len(seconds) else (
+                    f"; a step covers {seconds.mean():.1f} simulated s on average, at most {seconds.max()}, "
+                    f"none in {np.mean(seconds == 0):.0%} of the steps")
                 print(f"{label.split(': ')[0]}: a step's CPU time {1e3 * mean:.3f} ms on average (median "
-                      f"{1e3 * median:.3f} ms); the slowest of {n} envs' steps {1e3 * worst:.3f} ms on average: a "
-                      f"lock-step vector of {n} gives at most {bound:.2f} times one env's steps a second")
+                      f"{1e3 * median:.3f} ms){span}; the slowest of {n} envs' steps {1e3 * worst:.3f} ms on "
+                      f"average: a lock-step vector of {n} gives at most {bound:.2f} times one env's steps a second")
     print(f"load average after: {os.getloadavg()[0]:.2f}")
 
 
