@@ -10,7 +10,7 @@ Run from the repository's root::
 It trains on the task's one-bus environment with the observation flattened and scaled
 (:class:`safestop.envs.wrappers.ScaleObservation`: fixed scales from the scenario, the same in
 training and evaluation, nothing to save), with Stable-Baselines3's PPO on projected actions (the
-default: it scored better in the runs docs/rl.md reports), or with ``--algo maskable-ppo``
+default: its sampled policy scored best in the runs docs/rl.md reports), or with ``--algo maskable-ppo``
 sb3-contrib's ``MaskablePPO``, which samples only the actions the rules allow and sees the action
 mask appended to its observation (:class:`~safestop.envs.wrappers.MaskObservation`). Rewards are
 scaled by Stable-Baselines3's ``VecNormalize`` during training only, eight envs step together, each
