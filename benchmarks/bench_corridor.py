@@ -19,10 +19,14 @@ share of visits held; then the departure-headway cv at every stop. Mean ± 95% h
 the runs. The testbed's figures beside them were measured by running the testbed itself (its
 homogeneous corridor, 3 h, the buses dispatched from 3000 s to 9000 s; see docs/strategies.md).
 
-Run: ``python benchmarks/bench_corridor.py [--runs 12] [--workers 2] [--policies all|check]``.
+Run: ``python benchmarks/bench_corridor.py [--runs 12] [--workers 2] [--policies all|check|no-control]``.
 ``--policies check`` runs only no-control and forward-headway at gains 0.4 and 0.8 (the checks of
-issue 23); ``--stops N --hours H`` runs a shorter corridor; ``--save FILE.csv`` keeps every finished
-run's row there and runs only the ones missing (on a busy machine the full set takes an hour).
+issue 23), ``--policies no-control`` only no-control; ``--stops N --hours H`` runs a shorter
+corridor (``--hours 4`` keeps the measure window: a seed's first N - 1 stops are then those of
+``corridor-35`` on that seed, second for second, so ``--stops 8 --hours 4 --policies no-control
+--runs 200`` measures stops 1-7 of ``corridor-35`` on 200 seeds in a fraction of the time);
+``--save FILE.csv`` keeps every finished run's row there and runs only the ones missing (on a busy
+machine the full set takes an hour).
 """
 
 from __future__ import annotations
@@ -96,11 +100,12 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--stops", type=int, default=35)
     parser.add_argument("--hours", type=float, default=4.0)
-    parser.add_argument("--policies", choices=("all", "check"), default="all")
+    parser.add_argument("--policies", choices=("all", "check", "no-control"), default="all")
     parser.add_argument("--save", help="CSV file: each finished run's row is appended, and runs found there are "
                                        "not run again (a long measurement survives a stop)")
     ns = parser.parse_args()
-    chosen = [p for p in POLICIES if ns.policies == "all" or p[0] in CHECK]
+    subset = {"all": [p[0] for p in POLICIES], "check": list(CHECK), "no-control": ["no-control"]}[ns.policies]
+    chosen = [p for p in POLICIES if p[0] in subset]
     tasks = [(label, name, params, seed, ns.stops, ns.hours) for label, name, params in chosen
              for seed in range(ns.runs)]
     done = pd.read_csv(ns.save) if ns.save and os.path.exists(ns.save) else pd.DataFrame()
