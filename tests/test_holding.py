@@ -461,6 +461,25 @@ def test_corridor_35_as_shipped_matches_the_testbed() -> None:
         assert 20 <= np.mean(holds) <= 35, gain
 
 
+@pytest.mark.slow
+def test_a_shorter_corridor_runs_corridor_35s_first_stops_second_for_second() -> None:
+    """What ``bench_corridor.py --stops N --hours 4`` relies on to measure stops 1-7 on hundreds of seeds.
+
+    Nothing at a stop depends on the stops after it, and every stream is indexed so that the first
+    stops draw alike: on a seed, corridor-5's stops 1-4 are corridor-35's, row for row.
+    """
+    tables = []
+    for base in (builtin_scenario("corridor-35"), corridor_scenario(5, 4.0)):
+        policy = make_policy("no-control")
+        result = simulate(policy, BuiltinPlant(scenario_for(base, policy)), seed=3, record_timing=False)
+        deps = result.tables["departures"]
+        tables.append(deps[deps["stop"].between(1, 4)].reset_index(drop=True))
+        tables.append(pd.DataFrame([result.summary["service"]["stops"][m] for m in range(1, 5)]).drop(columns="name"))
+    assert len(tables[0]) > 150
+    pd.testing.assert_frame_equal(tables[0], tables[2])
+    pd.testing.assert_frame_equal(tables[1], tables[3])
+
+
 def test_schedule_holding_keeps_a_share_of_the_arrival_lateness(model: PlantModel) -> None:
     policy = ScheduleHoldingPolicy(gain=0.25, slack_s=20)
     policy.reset(model)
