@@ -46,15 +46,15 @@ def load_testbed(root: Path, stops: int) -> tuple[Any, Any, Any, Any, Any]:
     # the RL agents' imports only: the no-control agent never calls them
     for name in ("torch", "torch_geometric", "torch_geometric.data", "torch_geometric.utils"):
         stub = types.ModuleType(name)
-        stub.Data = stub.Tensor = type("Stub", (), {})  # type: ignore[attr-defined]
-        stub.to_networkx = stub.to_undirected = lambda *a, **k: None  # type: ignore[attr-defined]
+        stub.Data = stub.Tensor = type("Stub", (), {})
+        stub.to_networkx = stub.to_undirected = lambda *a, **k: None
         sys.modules.setdefault(name, stub)
     import numpy as np
     import yaml
-    from agent.do_nothing import DoNothing  # type: ignore[import-not-found]
-    from setup import homo_one_route  # type: ignore[import-not-found]
-    from setup.blueprint import Blueprint  # type: ignore[import-not-found]
-    from simulator.simulator import Simulator  # type: ignore[import-not-found]
+    from agent.do_nothing import DoNothing
+    from setup import homo_one_route
+    from setup.blueprint import Blueprint
+    from simulator.simulator import Simulator
 
     homo_one_route.stop_num = stops
     homo_one_route.end_terminal = str(stops + 1)
