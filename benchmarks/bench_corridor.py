@@ -139,7 +139,8 @@ def main() -> None:
         cols = [f"cv {s}" for s in range(10, ns.stops + 1)]
         worst = mine[cols].max(axis=1) if cols else pd.Series([np.nan])
         print("| " + " | ".join([label] + [cell(mine, f"cv {s}") for s in shown]
-                                + [f"{worst.mean():.3f} ({worst.max():.3f})", cell(mine, "mean wait (s)", 0),
+                                + [f"{worst.mean():.3f} ({worst.max():.3f})" if cols else "-",
+                                   cell(mine, "mean wait (s)", 0),
                                    cell(mine, "hold a visit (s)", 1), f"{100 * mine['held share'].mean():.0f}"])
               + " |")
     print()
