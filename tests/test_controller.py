@@ -88,17 +88,24 @@ def _reachable_states(rng: np.random.Generator, count: int, tiny: bool = False,
     return out[:count]
 
 
-def _late_states(rng: np.random.Generator, count: int) -> list[tuple[PlantModel, PlantState]]:
+def _late_states(rng: np.random.Generator, count: int,
+                 late_from: bool = False) -> list[tuple[PlantModel, PlantState]]:
     """States with a late bus (dwelling after d + extra_dwell, or still driving to a stop past its d).
 
     Random tiny scenarios with a random ``max_late_dwell_s``; the bus crawls at the lowest level
     most of the time, so it falls behind the timetable and the late-bus rule decides its dwells.
+    ``late_from``: an extra dwell of 4 to 15 s and a random ``operations.late_from_s`` below it, the
+    bus crawling less, and the dwelling states kept are those after ``d`` (inside the extra dwell too).
     """
     out: list[tuple[PlantModel, PlantState]] = []
     while len(out) < count:
         data = _small_scenario(rng, tiny=True).model_dump()
         data["operations"]["max_late_dwell_s"] = int(rng.integers(0, 15))
         data["operations"]["mode"] = "schedule"
+        if late_from:
+            extra = int(rng.integers(4, 16))
+            data["operations"]["extra_dwell_s"] = extra
+            data["operations"]["late_from_s"] = int(rng.integers(0, extra))
         sc = Scenario.from_dict(data)
         model = PlantModel(sc)
         exo = ExogenousProcess(sc, int(rng.integers(0, 10**6)))
@@ -106,13 +113,15 @@ def _late_states(rng: np.random.Generator, count: int) -> list[tuple[PlantModel,
         for _ in range(int(rng.integers(20, 300))):
             bus = state.buses[0]
             options = model.feasible_levels(state, bus)
-            advance(model, state, [min(options) if rng.random() < 0.9 else int(rng.choice(options))], exo)
+            crawl = 0.6 if late_from else 0.9  # late_from: less behind, so that it arrives inside the extra dwell
+            advance(model, state, [min(options) if rng.random() < crawl else int(rng.choice(options))], exo)
             bus = state.buses[0]
             sched = model.schedule_of(bus)
             if sched is None:
                 break
             ordinal_sched = model.timetable.scheduled(bus.index, bus.ordinal + (bus.stop == 0), bus.stop)
-            late_dwelling = bus.mode == DWELL and bus.arrival_s > sched[1] + sc.operations.extra_dwell_s
+            late_dwelling = bus.mode == DWELL and bus.arrival_s > sched[1] + (0 if late_from else
+                                                                           sc.operations.extra_dwell_s)
             late_moving = bus.mode == MOVE and ordinal_sched is not None and state.t_s > ordinal_sched[1]
             if (late_dwelling or late_moving) and rng.random() < 0.3:
                 out.append((model, state.copy()))
@@ -152,6 +161,18 @@ def test_dp_equals_brute_force_oracle_with_late_buses(horizon_s: int) -> None:
     """The late-bus rule (a late bus serves its doors up to max_late_dwell_s) in the DP and the oracle."""
     rng = np.random.default_rng(2000 + horizon_s)
     states = _late_states(rng, 60)
+    for model, state in states:
+        assert_equals_oracle(model, state, horizon_s)
+
+
+@pytest.mark.parametrize("horizon_s", [1, 3, 5, 7])
+def test_dp_equals_brute_force_oracle_with_late_from(horizon_s: int) -> None:
+    """operations.late_from_s below the extra dwell: a bus arriving after d serves its doors, in both."""
+    rng = np.random.default_rng(2100 + horizon_s)
+    states = _late_states(rng, 60, late_from=True)
+    assert any(s.buses[0].mode == DWELL and m.scenario.operations.late_from_s is not None
+               and (sched := m.schedule_of(s.buses[0])) is not None
+               and sched[1] < s.buses[0].arrival_s < sched[1] + m.extra_dwell for m, s in states)
     for model, state in states:
         assert_equals_oracle(model, state, horizon_s)
 
@@ -291,7 +312,7 @@ def test_the_fluid_dwell_leaves_when_the_plant_does_for_a_late_bus(
     params = DwellParams(
         board_rate=0.5, alight_rate=0.5, capacity=100.0, can_board=True, onboard=float(onboard),
         to_alight=float(to_alight), sched_arrival_s=290 - t0, sched_departure_s=320 - t0, timetable_rule=True,
-        extra_dwell_s=0, max_hold_s=300, max_late_dwell_s=max_late_dwell_s, a1=1.0, a2=0.0,
+        extra_dwell_s=0, max_hold_s=300, max_late_dwell_s=max_late_dwell_s, late_from_s=0, a1=1.0, a2=0.0,
         dwell_speed_cost=0.0, arrival_speed_cost=0.0)
     _, j_dep = fluid_dwell(n_sec, 0, np.zeros(n_sec + 1), float(queue), np.zeros(n_sec + 1), params)
     assert t0 + j_dep == departed_s

@@ -570,6 +570,56 @@ def test_an_on_time_bus_is_unchanged_by_the_late_bus_rule(make_scenario, scripte
         assert departure_second(drv, 2) == 355  # max(320 + 10, 325 + 30)
 
 
+def _door_seconds_arriving_after_d(make_scenario, scripted, driver, stops, late_from_s, x_s):
+    """Seconds a zero-dwell bus arriving x_s after d with 20 riders waiting dwells (extra dwell 60 s)."""
+    operations = {"extra_dwell_s": 60, "late_from_s": late_from_s}
+    model = PlantModel(make_scenario(route={"stops": stops}, operations=operations))
+    sched = model.timetable.scheduled(0, 0, 2)
+    assert sched is not None and sched[0] == sched[1]
+    t_arr = sched[1] + x_s
+    state = blank_state(model, t_arr)
+    state.queues[2] = 20
+    put_dwelling(model, state, 2, arrival_s=t_arr)
+    drv = driver(model, state, scripted())
+    drv.run(100)
+    return departure_second(drv, 2) - t_arr
+
+
+def test_an_on_time_bus_late_in_its_extra_dwell_gets_only_the_rest_of_it_under_spec(
+        make_scenario, scripted, driver, bellaire_data):
+    """SPEC.md's rule (late_from_s unset): arriving x s after d (x < extra_dwell), forced out at d + extra_dwell.
+
+    So the later it arrives inside the extra dwell the fewer seconds of doors it gets, down to one
+    second at d + extra_dwell - 1, while a bus arriving a second later serves its doors for up to
+    max_late_dwell_s (Cairns 110, docs/gtfs.md): the rule as SPEC.md states it, unchanged by default.
+    """
+    stops = bellaire_data["route"]["stops"]
+    for stop in stops:
+        stop["dwell_s"] = 0
+    got = {x: _door_seconds_arriving_after_d(make_scenario, scripted, driver, stops, None, x) for x in (0, 30, 59, 60)}
+    assert got == {0: 40, 30: 30, 59: 1, 60: 40}  # 20 riders at 0.5 a second take 40 s
+
+
+def test_with_late_from_zero_a_bus_arriving_after_d_serves_its_doors(make_scenario, scripted, driver, bellaire_data):
+    """operations.late_from_s = 0: every bus that arrives after d is late, so arriving later never costs doors."""
+    stops = bellaire_data["route"]["stops"]
+    for stop in stops:
+        stop["dwell_s"] = 0
+    got = {x: _door_seconds_arriving_after_d(make_scenario, scripted, driver, stops, 0, x) for x in (0, 30, 59, 60)}
+    assert got == {0: 40, 30: 40, 59: 40, 60: 40}
+
+
+def test_late_from_is_at_most_the_extra_dwell(make_scenario):
+    from safestop.errors import ScenarioError
+
+    with pytest.raises(ScenarioError, match=r"`operations\.late_from_s` must be at most operations\.extra_dwell_s "
+                                            r"\(10 s\), got 11 s") as info:
+        make_scenario(operations={"extra_dwell_s": 10, "late_from_s": 11})
+    assert "\n" not in str(info.value)
+    assert make_scenario(operations={"extra_dwell_s": 10}).operations.late_from == 10
+    assert make_scenario(operations={"extra_dwell_s": 10, "late_from_s": 0}).operations.late_from == 0
+
+
 @pytest.mark.parametrize("mode", ["schedule", "headway"])
 def test_a_late_bus_at_the_depot_serves_its_doors_in_either_mode(make_scenario, scripted, driver, bellaire_data,
                                                                   mode):
@@ -886,15 +936,21 @@ def test_segment_speeds_are_validated(make_scenario, speeds, message):
 @settings(max_examples=300, deadline=None)
 @given(sched_arrival_s=st.integers(0, 200), dwell_s=st.integers(0, 40), extra_dwell_s=st.integers(0, 20),
        arrival_s=st.integers(0, 300), timetable_rule=st.booleans(), max_hold_s=st.integers(0, 30),
-       max_late_dwell_s=st.integers(0, 60), to_alight=st.sampled_from([0.0, 2.0]), done=st.booleans())
+       max_late_dwell_s=st.integers(0, 60), to_alight=st.sampled_from([0.0, 2.0]), done=st.booleans(),
+       late_from=st.one_of(st.none(), st.integers(0, 20)))
 def test_the_arrival_key_gives_the_arrivals_departure_option_at_every_second(
         sched_arrival_s: int, dwell_s: int, extra_dwell_s: int, arrival_s: int, timetable_rule: bool,
-        max_hold_s: int, max_late_dwell_s: int, to_alight: float, done: bool) -> None:
-    """The exact programs key a dwelling node by rules.arrival_key_s: it must change no departure option."""
+        max_hold_s: int, max_late_dwell_s: int, to_alight: float, done: bool, late_from: int | None) -> None:
+    """The exact programs key a dwelling node by rules.arrival_key_s: it must change no departure option.
+
+    ``late_from`` None is SPEC.md's rule (late from ``d + extra_dwell``), else ``operations.late_from_s``
+    (at most ``extra_dwell_s``).
+    """
     d = sched_arrival_s + dwell_s
-    key = rules.arrival_key_s(arrival_s, sched_arrival_s, d, extra_dwell_s, timetable_rule)
+    late_from_s = extra_dwell_s if late_from is None else min(late_from, extra_dwell_s)
+    key = rules.arrival_key_s(arrival_s, sched_arrival_s, d, extra_dwell_s, timetable_rule, late_from_s)
     assert key >= arrival_s  # the latest of the arrivals it stands for, or the arrival itself
     for t in range(arrival_s, d + extra_dwell_s + max(dwell_s, max_late_dwell_s) + max_hold_s + 5):
         options = [rules.departure_option(t, a, sched_arrival_s, d, to_alight, done, timetable_rule, extra_dwell_s,
-                                          max_hold_s, max_late_dwell_s) for a in (arrival_s, key)]
+                                          max_hold_s, max_late_dwell_s, late_from_s) for a in (arrival_s, key)]
         assert options[0] == options[1], (t, arrival_s, key)

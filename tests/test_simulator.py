@@ -257,7 +257,7 @@ def _rules_feasible(model: PlantModel, state: PlantState, bus: BusState) -> tupl
             state.t_s, bus.arrival_s, sched[0], sched[1], bus.to_alight, done,
             model.scenario.operations.mode == "schedule" or bus.stop == 0,
             model.scenario.operations.extra_dwell_s, model.scenario.operations.max_hold_s,
-            model.scenario.operations.max_late_dwell_s)]
+            model.scenario.operations.max_late_dwell_s, model.scenario.operations.late_from)]
     return (0,)
 
 

@@ -622,7 +622,8 @@ class _Solver:
         if sched is None:
             return arrival_s
         m = self.model
-        return rules.arrival_key_s(arrival_s, sched[0], sched[1], m.extra_dwell, m.schedule_mode or stop == 0)
+        return rules.arrival_key_s(arrival_s, sched[0], sched[1], m.extra_dwell, m.schedule_mode or stop == 0,
+                                   m.late_from)
 
     def v_dwell(self, node: _Dwell) -> float:
         """Value of a dwelling node: the best of the rules' departure options."""
@@ -651,7 +652,7 @@ class _Solver:
         done = rules.doors_done(to_alight, node.queues[self.slot[stop]], node.onboard, m.capacity)
         return rules.OPTIONS[rules.departure_option(
             node.k, node.arrival_key_s, sched[0], sched[1], to_alight, done, m.schedule_mode or stop == 0,
-            m.extra_dwell, m.max_hold, m.max_late_dwell)]
+            m.extra_dwell, m.max_hold, m.max_late_dwell, m.late_from)]
 
     def q_dwell(self, node: _Dwell, option: int) -> float:
         """Value of a dwelling node's departure ``option`` (1: depart, 0: stay)."""

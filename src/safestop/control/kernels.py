@@ -32,7 +32,7 @@ _alight_step = cast(Callable[[float, float, float], tuple[float, float]], njit(c
 _board_step = cast(Callable[[float, float, float, float, bool], tuple[float, float]],
                    njit(cache=True)(rules.board_step))
 _doors_done = cast(Callable[[float, float, float, float], bool], njit(cache=True)(rules.doors_done))
-_departure_option = cast(Callable[[int, int, int, int, float, bool, bool, int, int, int], int],
+_departure_option = cast(Callable[[int, int, int, int, float, bool, bool, int, int, int, int], int],
                          njit(cache=True)(rules.departure_option))
 _STAY = rules.STAY
 
@@ -77,6 +77,7 @@ class DwellParams(NamedTuple):
     extra_dwell_s: int
     max_hold_s: int
     max_late_dwell_s: int
+    late_from_s: int
     a1: float
     a2: float
     dwell_speed_cost: float
@@ -208,7 +209,8 @@ def fluid_dwell(
             if p.can_board:  # a trip to run from here (scheduled times may be past: a late bus)
                 done = _doors_done(to_alight, q, onboard, p.capacity)
                 option = _departure_option(j, j_arr, p.sched_arrival_s, p.sched_departure_s, to_alight, done,
-                                           p.timetable_rule, p.extra_dwell_s, p.max_hold_s, p.max_late_dwell_s)
+                                           p.timetable_rule, p.extra_dwell_s, p.max_hold_s, p.max_late_dwell_s,
+                                           p.late_from_s)
                 if option != _STAY:
                     return cost, j
             cost += p.a2 * pd_rel[j] + p.dwell_speed_cost
@@ -273,7 +275,7 @@ def warm_up() -> None:
     grid = Lattice(5.0, 2.5, 4, 2, pd, 0.1, 1.0, sc)
     sweep_interval(1, 3, np.zeros((8, 6)), grid, arrival)
     segment_sweep(3, grid, arrival, 0.0, 1, True)
-    dwell = DwellParams(0.5, 0.5, 10.0, True, 0.0, 0.0, 1, 2, True, 0, 0, 60, 1.0, 0.1, 1.0, 1.0)
+    dwell = DwellParams(0.5, 0.5, 10.0, True, 0.0, 0.0, 1, 2, True, 0, 0, 60, 0, 1.0, 0.1, 1.0, 1.0)
     fluid_arrivals(3, 1, 2, pd, np.ones((4, 1)), np.ones((4, 1)), np.zeros(4), dwell, 0.25, 0.0, np.zeros(4),
                    np.zeros(3))
     _warm = True

@@ -223,6 +223,7 @@ def _sweep(model: PlantModel, state: PlantState, bus_index: int, segs: list[_Seg
                 timetable_rule=model.schedule_mode or seg.stop == 0,
                 extra_dwell_s=int(model.extra_dwell), max_hold_s=int(model.max_hold),
                 max_late_dwell_s=int(model.max_late_dwell),
+                late_from_s=int(model.late_from),
                 a1=float(model.a1), a2=float(model.a2),
                 dwell_speed_cost=float(model.a3 * sc[0]) if seg.stop else 0.0,
                 arrival_speed_cost=float(model.a3 * sc[0]),

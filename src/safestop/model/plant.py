@@ -155,7 +155,8 @@ class PlantModel:
       without arrivals at start-up, or None), ``od`` (an origin-destination table is given) and
       ``destinations`` (each stop's destination draw with one, else None): the demand.
     * ``schedule_mode`` (``operations.mode = "schedule"``), ``extra_dwell`` (``extra_dwell_s``),
-      ``max_hold`` (``max_hold_s``), ``max_late_dwell`` (``max_late_dwell_s``): the departure rule's
+      ``max_hold`` (``max_hold_s``), ``max_late_dwell`` (``max_late_dwell_s``), ``late_from``
+      (``late_from_s``, or ``extra_dwell_s`` where it is unset): the departure rule's
       settings, and ``service_start[h]`` the second bus ``h`` enters service (None: it never does).
 
     The traffic factor, the links' noise and the doors closing when ready are read by the rules in
@@ -197,6 +198,7 @@ class PlantModel:
         # a bus boards nobody more at a street stop once ready there (headway mode only)
         self._close_doors = scenario.operations.close_doors_when_ready and scenario.operations.mode == "headway"
         self.max_late_dwell = scenario.operations.max_late_dwell_s
+        self.late_from = scenario.operations.late_from
         self.period = scenario.demand.period_s
         self.a1, self.a2, self.a3 = scenario.cost.a1, scenario.cost.a2, scenario.cost.a3
         self.service_start = [self.timetable.service_start_s(h) for h in range(self.n_buses)]
@@ -316,7 +318,7 @@ class PlantModel:
         done = bus.door_closed or rules.doors_done(bus.to_alight, state.queues[stop], bus.onboard, self.capacity)
         return rules.OPTIONS[rules.departure_option(
             state.t_s, bus.arrival_s, sched[0], sched[1], bus.to_alight, done, self.schedule_mode or stop == 0,
-            self.extra_dwell, self.max_hold, self.max_late_dwell)]
+            self.extra_dwell, self.max_hold, self.max_late_dwell, self.late_from)]
 
     def step_cost(self, state: PlantState, levels: Sequence[int]) -> float:
         """The paper's J at ``state.t_s`` for the chosen levels."""

@@ -308,17 +308,21 @@ def doors_done(to_alight: float, queue: float, onboard: float, capacity: float) 
 
 def departure_option(
     t_s: int, arrival_s: int, sched_arrival_s: int, sched_departure_s: int, to_alight: float, done: bool,
-    timetable_rule: bool, extra_dwell_s: int, max_hold_s: int, max_late_dwell_s: int,
+    timetable_rule: bool, extra_dwell_s: int, max_hold_s: int, max_late_dwell_s: int, late_from_s: int,
 ) -> int:
     """:data:`STAY`, :data:`DEPART` or :data:`CHOOSE` for a bus dwelling at second ``t_s``.
 
     ``timetable_rule`` is true in schedule mode and at the depot (which dispatches by the timetable
     in every mode): the bus departs at the first second ``k >= d`` its doors are done, and in any
     case at ``max(d + extra_dwell, t_arr + (d - a))``, even with riders still to alight (they ride
-    on); never before ``d``. A late bus, one that arrived at or after ``d + extra_dwell``, still serves
+    on); never before ``d``. A late bus, one that arrived at or after ``d + late_from_s``, still serves
     its doors: it leaves once they are done, at the latest ``t_arr + max(d - a, max_late_dwell_s)``
     (the extension of SPEC.md for real routes; ``max_late_dwell_s = 0`` is the paper's rule, since
-    then the late bus's forced time is ``t_arr + (d - a)`` as before). Otherwise (headway mode at a
+    then the late bus's forced time is ``t_arr + (d - a)`` as before). ``late_from_s`` is
+    ``extra_dwell_s`` under SPEC.md (``operations.late_from_s`` unset); ``operations.late_from_s = 0``
+    counts every bus that arrives after ``d`` as late, so that arriving later never leaves it fewer
+    seconds of doors, and such a bus is never forced out before ``d + extra_dwell`` either (it keeps
+    what the on-time rule gave it; docs/model.md). Otherwise (headway mode at a
     street stop) the policy releases it once its riders are off and either its doors are done or it
     has dwelled its scheduled dwell; it must leave after scheduled dwell + ``max_hold_s``.
     ``done`` is :func:`doors_done` of the bus (an argument rather than a call, so that Numba
@@ -328,12 +332,15 @@ def departure_option(
     if timetable_rule:
         if t_s < sched_departure_s:
             return STAY
-        # Late from d + extra_dwell on, that second included: a bus arriving in it was on time
-        # before, forced out at t_arr + (d - a), that is on arrival in most GTFS feeds, boarding
-        # nobody, while one arriving a second later served its doors (AtB 2950: lookahead reached
-        # its last stop in exactly that second, and left its riders there for the day).
-        if arrival_s >= sched_departure_s + extra_dwell_s:  # late: it still serves its doors
-            forced = arrival_s + max(dwell, max_late_dwell_s)
+        # Late from d + late_from_s on (d + extra_dwell under SPEC.md), that second included: a bus
+        # arriving in d + extra_dwell was on time before, forced out at t_arr + (d - a), that is on
+        # arrival in most GTFS feeds, boarding nobody, while one arriving a second later served its
+        # doors (AtB 2950: lookahead reached its last stop in exactly that second, and left its riders
+        # there for the day). An on-time bus arriving x s after d gets the rest of the extra dwell,
+        # d + extra_dwell - x s (Cairns 110, docs/gtfs.md); late_from_s = 0 serves its doors instead.
+        if arrival_s >= sched_departure_s + late_from_s:  # late: it still serves its doors
+            # (and, late only by late_from_s, keeps at least the on-time bus's d + extra_dwell)
+            forced = max(arrival_s + max(dwell, max_late_dwell_s), sched_departure_s + extra_dwell_s)
         else:
             forced = max(sched_departure_s + extra_dwell_s, arrival_s + dwell)
         return DEPART if done or t_s >= forced else STAY
@@ -346,13 +353,14 @@ def departure_option(
 
 
 def arrival_key_s(arrival_s: int, sched_arrival_s: int, sched_departure_s: int, extra_dwell_s: int,
-                  timetable_rule: bool) -> int:
+                  timetable_rule: bool, late_from_s: int) -> int:
     """An arrival second that gives the same :func:`departure_option` as ``arrival_s`` at every second.
 
     Under the timetable rule an on-time bus that arrived at least its scheduled dwell (and at least a
     second) before ``d + extra_dwell`` is forced out at ``d + extra_dwell`` whenever it arrived, so all
     such arrivals give the same options at every second; they share the key
-    ``d + extra_dwell - max(d - a, 1)``, the latest of them. Every other arrival is its own key: a late
+    ``min(d + extra_dwell - max(d - a, 1), d + late_from_s - 1)``, the latest of them (the second
+    before the first late one, :func:`departure_option`). Every other arrival is its own key: a late
     one (its forced time counts from its arrival), one closer to ``d + extra_dwell`` (forced out
     ``d - a`` after it), and any in headway mode at a street stop (the release counts the seconds
     dwelled). The exact programs key their dwelling nodes by it, so the dwells that follow arrivals
@@ -361,7 +369,8 @@ def arrival_key_s(arrival_s: int, sched_arrival_s: int, sched_departure_s: int, 
     """
     if not timetable_rule:
         return arrival_s
-    latest = sched_departure_s + extra_dwell_s - max(sched_departure_s - sched_arrival_s, 1)
+    latest = min(sched_departure_s + extra_dwell_s - max(sched_departure_s - sched_arrival_s, 1),
+                 sched_departure_s + late_from_s - 1)
     return latest if arrival_s <= latest else arrival_s
 
 

@@ -514,6 +514,11 @@ class OperationsConfig(_Model):
     max_late_dwell_s: int = Field(
         default=60, ge=0, le=86_400,
         description="a bus later than d + extra_dwell_s serves its doors up to this long (or its dwell)")
+    late_from_s: int | None = Field(
+        default=None, ge=0, le=86_400,
+        description="a bus arriving at or after d + late_from_s is late and serves its doors (default: "
+                    "extra_dwell_s, SPEC.md's rule; 0: every bus after d, so that arriving later never leaves "
+                    "it fewer seconds of doors)")
     control_stops: list[Annotated[int, Field(ge=1, le=MAX_STOPS)]] | None = Field(
         default=None, max_length=MAX_STOPS,
         description="the street stops holding strategies hold at unless told otherwise (an imported route's "
@@ -526,6 +531,20 @@ class OperationsConfig(_Model):
         default=False,
         description="headway mode: a bus boards nobody more at a street stop once it is first ready there "
                     "(riders off, nobody waiting): riders who come during a hold wait for the next bus")
+
+    @model_validator(mode="after")
+    def _check_late_from(self) -> OperationsConfig:
+        if self.late_from_s is not None and self.late_from_s > self.extra_dwell_s:
+            raise PathValueError("operations.late_from_s",
+                                 f"must be at most operations.extra_dwell_s ({self.extra_dwell_s} s), got "
+                                 f"{self.late_from_s} s: a bus arriving between them would be on time and "
+                                 "forced out on arrival")
+        return self
+
+    @property
+    def late_from(self) -> int:
+        """Seconds after ``d`` from which a bus is late (``late_from_s``, else ``extra_dwell_s``: SPEC.md)."""
+        return self.extra_dwell_s if self.late_from_s is None else self.late_from_s
 
 
 class StartupConfig(_Model):
