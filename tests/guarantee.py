@@ -10,7 +10,10 @@ guarantee today"; several minutes), or of every out-and-back route (``--kind out
 cycle a bus, the route's default import; about two minutes a route)::
 
     PYTHONPATH=src:tests python tests/guarantee.py [--seeds 3] [--kind loop|out-and-back|all] [--feed cairns]
-        [--route 2940]
+        [--route 2940] [--late-from 0]
+
+``--late-from S`` runs every import with ``operations.late_from_s = S`` (docs/model.md), the rule the
+imports do not use under SPEC.md.
 """
 
 from __future__ import annotations
@@ -122,6 +125,9 @@ def main(argv: list[str] | None = None) -> None:
                         help="loop patterns (docs/gtfs.md's first table), out-and-back routes (the second), or both")
     parser.add_argument("--feed", default="", help="only the feeds whose file name contains this")
     parser.add_argument("--route", default="", help="only this route_id (e.g. 2940, 110-423)")
+    parser.add_argument("--late-from", type=int, default=None,
+                        help="run each import with operations.late_from_s set to this (docs/model.md; default: "
+                             "as imported, SPEC.md's rule)")
     args = parser.parse_args(argv)
     cases: list[tuple[str, str, int | str]] = []
     if args.kind in ("loop", "all"):
@@ -142,6 +148,9 @@ def main(argv: list[str] | None = None) -> None:
             sys.stdout.flush()
             continue
         sc = imp.scenario
+        if args.late_from is not None:
+            sc = Scenario.from_dict({**sc.model_dump(), "operations": {**sc.operations.model_dump(),
+                                                                       "late_from_s": args.late_from}})
         v = check(sc, args.seeds, name=name)
         verdict = "yes" if v.holds else ("no: pax-s" if not v.passenger_seconds_hold else "no: never served")
         print(f"| {feed} | {name} | {len(sc.timetable.trips or [])} | {v.duration_s / 3600:.1f} | "
