@@ -570,9 +570,9 @@ def test_an_on_time_bus_is_unchanged_by_the_late_bus_rule(make_scenario, scripte
         assert departure_second(drv, 2) == 355  # max(320 + 10, 325 + 30)
 
 
-def _door_seconds_arriving_after_d(make_scenario, scripted, driver, stops, late_from_s, x_s):
+def _door_seconds_arriving_after_d(make_scenario, scripted, driver, stops, late_from_s, x_s, max_late_s=60):
     """Seconds a zero-dwell bus arriving x_s after d with 20 riders waiting dwells (extra dwell 60 s)."""
-    operations = {"extra_dwell_s": 60, "late_from_s": late_from_s}
+    operations = {"extra_dwell_s": 60, "late_from_s": late_from_s, "max_late_dwell_s": max_late_s}
     model = PlantModel(make_scenario(route={"stops": stops}, operations=operations))
     sched = model.timetable.scheduled(0, 0, 2)
     assert sched is not None and sched[0] == sched[1]
@@ -607,6 +607,10 @@ def test_with_late_from_zero_a_bus_arriving_after_d_serves_its_doors(make_scenar
         stop["dwell_s"] = 0
     got = {x: _door_seconds_arriving_after_d(make_scenario, scripted, driver, stops, 0, x) for x in (0, 30, 59, 60)}
     assert got == {0: 40, 30: 40, 59: 40, 60: 40}
+    # a late bus's limit shorter than the extra dwell: never less than the on-time rule gave, nor than the limit
+    got = {x: _door_seconds_arriving_after_d(make_scenario, scripted, driver, stops, 0, x, max_late_s=10)
+           for x in (0, 30, 55, 59, 70)}
+    assert got == {0: 40, 30: 30, 55: 10, 59: 10, 70: 10}
 
 
 def test_late_from_is_at_most_the_extra_dwell(make_scenario):

@@ -320,9 +320,10 @@ def departure_option(
     (the extension of SPEC.md for real routes; ``max_late_dwell_s = 0`` is the paper's rule, since
     then the late bus's forced time is ``t_arr + (d - a)`` as before). ``late_from_s`` is
     ``extra_dwell_s`` under SPEC.md (``operations.late_from_s`` unset); ``operations.late_from_s = 0``
-    counts every bus that arrives after ``d`` as late, so that arriving later never leaves it fewer
-    seconds of doors, and such a bus is never forced out before ``d + extra_dwell`` either (it keeps
-    what the on-time rule gave it; docs/model.md). Otherwise (headway mode at a
+    counts every bus that arrives after ``d`` as late, so that one stopping near the end of the
+    extra dwell still gets ``max(d - a, max_late_dwell_s)`` of doors, and such a bus is never forced
+    out before ``d + extra_dwell`` either (it keeps what the on-time rule gave it; docs/model.md).
+    Otherwise (headway mode at a
     street stop) the policy releases it once its riders are off and either its doors are done or it
     has dwelled its scheduled dwell; it must leave after scheduled dwell + ``max_hold_s``.
     ``done`` is :func:`doors_done` of the bus (an argument rather than a call, so that Numba

@@ -517,8 +517,8 @@ class OperationsConfig(_Model):
     late_from_s: int | None = Field(
         default=None, ge=0, le=86_400,
         description="a bus arriving at or after d + late_from_s is late and serves its doors (default: "
-                    "extra_dwell_s, SPEC.md's rule; 0: every bus after d, so that arriving later never leaves "
-                    "it fewer seconds of doors)")
+                    "extra_dwell_s, SPEC.md's rule; 0: every bus after d, so that one stopping near the end of "
+                    "the extra dwell still serves its doors)")
     control_stops: list[Annotated[int, Field(ge=1, le=MAX_STOPS)]] | None = Field(
         default=None, max_length=MAX_STOPS,
         description="the street stops holding strategies hold at unless told otherwise (an imported route's "
