@@ -47,8 +47,11 @@ def test_the_digest_ignores_a_last_bit_and_sees_a_changed_position() -> None:
 # 0 s run the route's pace needs more than the extra dwell for (docs/gtfs.md, "Times"; first only those out of the
 # depot, AtB 2950 p2): AtB 0371 p1, 0600 p2, 1010 p1, 1012 p1-p3, 2950 p1-p2, 3012 p1 and Cairns 112 p1 have such
 # runs inside their trips, the other loops none, and the loop guarantee was re-measured on those ten (docs/gtfs.md,
-# "The guarantee today"). The same scenario gives the same tables: the plant and the policies are the built-in
-# scenarios' (the cases above).
+# "The guarantee today"). Re-recorded on purpose when the import began to set operations.late_from_s = 0 (a bus
+# that stops after its departure time serves its doors, docs/model.md; Cairns 110's guarantee, docs/gtfs.md): with
+# that one line left out every digest is the one recorded before, and the guarantee was re-measured on every loop
+# and out-and-back route with it. The same scenario gives the same tables: the plant and the policies are the
+# built-in scenarios' (the cases above).
 LOOP_IMPORTS = json.loads((Path(__file__).parent / "data" / "gtfs-loop-imports.json").read_text())
 FEEDS = Path(__file__).parent / "data" / "gtfs"
 

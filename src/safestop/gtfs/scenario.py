@@ -67,6 +67,10 @@ class Assumptions:
     extra_dwell_s: int = 60
     """GTFS gives most stops no dwell and times to the minute: a bus still within its scheduled
     minute may wait past departure for its queue."""
+    late_from_s: int = 0
+    """``operations.late_from_s``: a bus that stops after its scheduled departure serves its doors
+    (docs/model.md), so that stopping later inside the scheduled minute never leaves it fewer seconds
+    of doors (SPEC.md's rule, ``extra_dwell_s``, gave a bus stopping 59 s late one second)."""
 
 
 def _median_int(values: list[int] | np.ndarray) -> int:
@@ -351,7 +355,7 @@ def scenario_data(fd: Feed, route_id: str, label: str, day: str, pat: Pattern, k
         "alighting": alighting,
         "boarding": {"board_rate_pps": a.board_rate_pps, "alight_rate_pps": a.alight_rate_pps,
                      "capacity": a.capacity},
-        "operations": {"mode": "schedule", "extra_dwell_s": a.extra_dwell_s},
+        "operations": {"mode": "schedule", "extra_dwell_s": a.extra_dwell_s, "late_from_s": a.late_from_s},
         "cost": {"a1": 10.0, "a2": 0.1, "a3": cruise_weight_a3(a.level_step, top, nominal)},
     }
     return data, notes, warnings
@@ -630,6 +634,7 @@ def assumed_notes(a: Assumptions, demand_from_counts: bool = False,
         ("boarding", "capacity"): "assumed",
         ("operations", "extra_dwell_s"): "assumed: GTFS gives most stops no dwell; an on-time bus waits this "
                                          "long for its queue",
+        ("operations", "late_from_s"): "assumed: a bus that stops after its departure time serves its doors",
     }
     if demand_from_counts:
         for key in [k for k in notes if k[0] == "demand" or (shares_from_counts and k[0] == "alighting")]:
