@@ -19,7 +19,9 @@
     ``step_info="mask"`` (what the example trains on) and ``"none"``, and the holding task's
     ``BusHoldingEnv`` (one step per hold decision, so a step covers many simulated seconds; random
     holds of 0-120 s, the benchmark's random agent). Every repeat runs every case once (round
-    robin), so the rows compared share the machine's load.
+    robin), so the rows compared share the machine's load. ``--lockstep`` adds, per task env, the
+    best a lock-step vector can give over one env, from the per-step CPU times of one episode per
+    env (a vector step lasts as long as its slowest env's step).
 
 Each figure is the median of ``--repeats`` runs of ``--episodes`` whole episodes (an hour each), per
 wall second and per CPU second of the process (``time.process_time``): on a shared, busy machine the
