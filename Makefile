@@ -1,31 +1,32 @@
 # safestop: `make run` sets everything up and runs the main job; `make test` runs the suite.
-# Both install from the lock files in requirements/ (exact versions with hashes), so every machine
-# runs the versions the suite was last run with; pyproject.toml keeps the ranges for library users.
+# Both install from the lock files, requirements.txt and requirements-test.txt (exact versions with
+# hashes, made by uv pip compile), so every machine runs the versions the suite was last run with;
+# pyproject.toml keeps the ranges for library users.
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
 PIP := $(PY) -m pip install -q --disable-pip-version-check
 # The lock's resolution: every platform, the oldest Python the package supports.
 LOCK := $(VENV)/bin/uv pip compile -q --universal --python-version 3.11 --generate-hashes \
-	pyproject.toml requirements/build.in
+	pyproject.toml requirements-build.in
 TEST_EXTRAS := --extra test --extra sumo --extra gtfs --extra serve --extra rl --extra dev
 
 .PHONY: run test test-all bench lint lock sb3 clean
 
-$(VENV)/.base: requirements/run.lock pyproject.toml
+$(VENV)/.base: requirements.txt pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(PIP) --require-hashes -r requirements/run.lock
+	$(PIP) --require-hashes -r requirements.txt
 	$(PIP) --no-deps --no-build-isolation -e .
 	touch $@
 
-$(VENV)/.test: $(VENV)/.base requirements/test.lock
-	$(PIP) --require-hashes -r requirements/test.lock
+$(VENV)/.test: $(VENV)/.base requirements-test.txt
+	$(PIP) --require-hashes -r requirements-test.txt
 	touch $@
 
 # The example agent's training extra (Stable-Baselines3, sb3-contrib, torch), from its own lock; the
 # suite and the package never need it.
-$(VENV)/.sb3: $(VENV)/.test requirements/sb3.lock
-	$(PIP) --require-hashes -r requirements/sb3.lock
+$(VENV)/.sb3: $(VENV)/.test requirements-sb3.txt
+	$(PIP) --require-hashes -r requirements-sb3.txt
 	touch $@
 
 sb3: $(VENV)/.sb3
@@ -45,13 +46,13 @@ test-all: $(VENV)/.test
 # Refresh the lock to today's newest releases within pyproject.toml's ranges, then run the whole
 # suite in a new environment built from it; a refresh that breaks a test is put back.
 lock: $(VENV)/.test
-	cp requirements/run.lock requirements/run.lock.old && cp requirements/test.lock requirements/test.lock.old && cp requirements/sb3.lock requirements/sb3.lock.old
-	$(LOCK) $(TEST_EXTRAS) -o requirements/test.lock --upgrade
-	$(LOCK) -c requirements/test.lock -o requirements/run.lock --upgrade  # the same versions, fewer packages
-	$(LOCK) --extra sb3 -c requirements/test.lock -o requirements/sb3.lock --upgrade  # the training extra
+	cp requirements.txt requirements.txt.old && cp requirements-test.txt requirements-test.txt.old && cp requirements-sb3.txt requirements-sb3.txt.old
+	$(LOCK) $(TEST_EXTRAS) -o requirements-test.txt --upgrade
+	$(LOCK) -c requirements-test.txt -o requirements.txt --upgrade  # the same versions, fewer packages
+	$(LOCK) --extra sb3 -c requirements-test.txt -o requirements-sb3.txt --upgrade  # the training extra
 	rm -rf .venv-lock
-	if $(MAKE) test-all VENV=.venv-lock; then rm requirements/*.old; \
-	else mv requirements/run.lock.old requirements/run.lock; mv requirements/test.lock.old requirements/test.lock; mv requirements/sb3.lock.old requirements/sb3.lock; \
+	if $(MAKE) test-all VENV=.venv-lock; then rm requirements*.old; \
+	else mv requirements.txt.old requirements.txt; mv requirements-test.txt.old requirements-test.txt; mv requirements-sb3.txt.old requirements-sb3.txt; \
 	  echo "the refreshed lock fails the suite: kept the old one"; exit 1; fi
 	rm -rf .venv-lock
 

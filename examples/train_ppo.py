@@ -1,6 +1,6 @@
 r"""Train PPO on a headline RL task for a few minutes and score it beside the constant agents and both DPs.
 
-Needs the ``sb3`` extra (``make sb3`` installs it from requirements/sb3.lock, or ``pip install
+Needs the ``sb3`` extra (``make sb3`` installs it from requirements-sb3.txt, or ``pip install
 "safestop[sb3]"``; Stable-Baselines3 and torch, a CPU build is enough; sb3-contrib for ``--algo
 maskable-ppo`` is in it too).
 Run from the repository's root::

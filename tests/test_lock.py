@@ -1,4 +1,7 @@
-"""The lock files in requirements/ cover pyproject.toml: every dependency pinned, in range, hashed.
+"""The lock files cover pyproject.toml: every dependency pinned, in range, hashed.
+
+The locks: ``requirements.txt`` (the package), ``requirements-test.txt`` (with every extra the suite
+uses) and ``requirements-sb3.txt`` (the training extra), made by ``uv pip compile`` (``make lock``).
 
 ``make run`` and ``make test`` install from the lock alone (``pip --require-hashes``), so a
 dependency added to ``pyproject.toml`` without refreshing the lock would be missing on a fresh
@@ -27,7 +30,7 @@ def _pins(name: str) -> dict[str, tuple[Version, list[str]]]:
     """Package -> (version, hashes) of a lock file, for this interpreter's environment markers."""
     pins: dict[str, tuple[Version, list[str]]] = {}
     current: str | None = None
-    for line in (ROOT / "requirements" / name).read_text().splitlines():
+    for line in (ROOT / name).read_text().splitlines():
         match = ENTRY.match(line)
         if match:
             package, version, marker = match.groups()
@@ -51,30 +54,33 @@ def _requirements(extras: tuple[str, ...]) -> list[Requirement]:
     return reqs
 
 
-@pytest.mark.parametrize(("lock", "extras"), [("run.lock", ()), ("test.lock", LOCKED_EXTRAS), ("sb3.lock", ("sb3",))])
+@pytest.mark.parametrize(("lock", "extras"), [
+    ("requirements.txt", ()), ("requirements-test.txt", LOCKED_EXTRAS), ("requirements-sb3.txt", ("sb3",))])
 def test_every_dependency_is_pinned_in_range_with_hashes(lock: str, extras: tuple[str, ...]) -> None:
     pins = _pins(lock)
     for req in _requirements(extras):
         if req.marker is not None and not req.marker.evaluate(default_environment()):
             continue
         name = canonicalize_name(req.name)
-        assert name in pins, f"{req.name} is in pyproject.toml but not in requirements/{lock}: run make lock"
+        assert name in pins, f"{req.name} is in pyproject.toml but not in {lock}: run make lock"
         version, hashes = pins[name]
         assert req.specifier.contains(version, prereleases=True), (
-            f"requirements/{lock} pins {req.name}=={version}, outside pyproject.toml's {req.specifier}")
-        assert hashes, f"requirements/{lock} has no hash for {req.name}"
+            f"{lock} pins {req.name}=={version}, outside pyproject.toml's {req.specifier}")
+        assert hashes, f"{lock} has no hash for {req.name}"
     assert "setuptools" in pins, "the editable install is built without isolation: setuptools must be locked"
 
 
 def test_the_run_lock_is_the_test_lock_less_the_extras() -> None:
-    run, test = _pins("run.lock"), _pins("test.lock")
+    run, test = _pins("requirements.txt"), _pins("requirements-test.txt")
     for name, (version, _) in run.items():
-        assert name in test and test[name][0] == version, f"{name}: run.lock has {version}, test.lock {test.get(name)}"
+        assert name in test and test[name][0] == version, (
+            f"{name}: requirements.txt has {version}, requirements-test.txt {test.get(name)}")
 
 
 def test_the_training_lock_keeps_the_test_locks_versions() -> None:
     # make sb3 installs it over the suite's environment: a package in both must not move
-    sb3, test = _pins("sb3.lock"), _pins("test.lock")
+    sb3, test = _pins("requirements-sb3.txt"), _pins("requirements-test.txt")
     for name, (version, _) in sb3.items():
         if name in test:
-            assert test[name][0] == version, f"{name}: sb3.lock has {version}, test.lock {test[name][0]}"
+            assert test[name][0] == version, (
+                f"{name}: requirements-sb3.txt has {version}, requirements-test.txt {test[name][0]}")

@@ -50,7 +50,7 @@ def test_mypy_is_strict_and_pinned() -> None:
     """`mypy src/safestop` is the strict check (pyproject), with the version the lock pins."""
     config = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["mypy"]
     assert config["strict"] is True and "warn_unused_ignores" not in config
-    assert re.search(r"^mypy==\d+\.\d+(\.\d+)? \\$", (ROOT / "requirements" / "test.lock").read_text(), re.M)
+    assert re.search(r"^mypy==\d+\.\d+(\.\d+)? \\$", (ROOT / "requirements-test.txt").read_text(), re.M)
 
 
 def test_the_whole_package_passes_mypy_strict(tmp_path: Path) -> None:
