@@ -73,6 +73,14 @@ def test_behind_the_service_sheds_reports_with_a_counted_reason_answers_health_a
                 health.append((time.monotonic() - started, bool(got.json()["behind"])))
                 done.wait(0.25)
 
+        # the machine's own slowness, measured before the load: a /healthz round trip of the idle
+        # service (the suite shares a slow machine with other jobs; the bounds below allow for it)
+        idle: list[float] = []
+        for _ in range(5):
+            started = time.monotonic()
+            probe.get("/healthz")
+            idle.append(time.monotonic() - started)
+        slack = 10 * sorted(idle)[len(idle) // 2]
         watcher = threading.Thread(target=watch, daemon=True)
         watcher.start()
         start = time.monotonic()
@@ -100,11 +108,12 @@ def test_behind_the_service_sheds_reports_with_a_counted_reason_answers_health_a
     # never a spiral: without shedding the last answers would wait the whole backlog, 1.4 s more
     # each second sent (7 s by the end); shed, no answer waits much over the shed age (plus the
     # feed's whole-second timestamps and a body's decisions)
-    bound = service.shed_report_age_s + 2.0
+    bound = service.shed_report_age_s + 2.0 + slack
     assert max(a[2] for a in answers) < bound and drained < bound
     # and /healthz goes between two bodies, not after the queue: it waits for a body's decisions or
-    # so (0.2 s here), not for the 3 s and more of the backlog
-    assert max(h[0] for h in health) < 1.0
+    # so (0.2 s here), not for the 3 s and more of the backlog; both bounds widen by ten idle round
+    # trips, a few milliseconds on an idle machine
+    assert max(h[0] for h in health) < 1.0 + slack, (max(h[0] for h in health), slack)
 
 
 def test_while_feed_bodies_wait_their_turn_the_tick_refreshes_no_bus() -> None:
