@@ -14,7 +14,11 @@
     env-steps), the same random agent on each env, on each of ``--vector-scenarios``: the ``Dict``
     env with the full step info, the flat env with ``step_info="mask"`` and with ``"none"``, and an
     env whose step does nothing (the vector's own cost per step, its floor, beside bare multiprocessing
-    pipes to as many echo processes; ``--only-floor`` runs these alone). ``--vector-tasks`` adds the
+    pipes to as many echo processes; ``--only-floor`` runs these alone). The floor rows also print
+    two caps on any async vector here: the CPU Gymnasium's main process spends per vector step of
+    do-nothing envs (it serves every env in turn, so env-steps a second cannot exceed n over it), and
+    how much faster n processes of plain Python arithmetic run than one (what the machine's cores
+    give; no vector of processes gets more). ``--vector-tasks`` adds the
     environments of named RL tasks (``safestop.envs.tasks``): a speed task's flat env with
     ``step_info="mask"`` (what the example trains on) and ``"none"``, and the holding task's
     ``BusHoldingEnv`` (one step per hold decision, so a step covers many simulated seconds; random
@@ -135,6 +139,35 @@ def pipe_steps_per_s(n_workers: int, steps: int = 3600) -> tuple[float, float]:
         pipe.send(None)
         worker.join()
     return steps * n_workers / wall, steps * n_workers / max(used, 1e-9)
+
+
+def _arithmetic(n: int = 3_000_000) -> int:
+    """Plain Python work, no memory to speak of: what one core gives a process of the interpreter."""
+    total = 0
+    for i in range(n):
+        total += i * i
+    return total
+
+
+def core_speedup(n_workers: int) -> float:
+    """How much faster ``n_workers`` processes do ``n_workers`` shares of :func:`_arithmetic` than one process all.
+
+    ``n_workers`` on a machine whose cores are all free and all whole; less where the "cores" are
+    hardware threads or a hypervisor's shared vCPUs. No vector of processes can beat it.
+    """
+    import multiprocessing
+
+    start = time.perf_counter()
+    for _ in range(n_workers):
+        _arithmetic()
+    alone = time.perf_counter() - start
+    workers = [multiprocessing.Process(target=_arithmetic, daemon=True) for _ in range(n_workers)]
+    start = time.perf_counter()
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join()
+    return alone / (time.perf_counter() - start)
 
 
 def vector_builder(scenario: str, obs: str, step_info: str):
@@ -316,11 +349,15 @@ def main() -> None:
                 kind, n, args.episodes, build, draw))
     cases = vector if args.only_vector else {**cases, **vector}
     runs: dict[str, list[tuple[float, float]]] = {label: [] for label in cases}
+    floor = any("null env" in label for label in cases)
+    speedups: list[float] = []
     print(f"load average before: {os.getloadavg()[0]:.2f}")
     # round robin: every repeat runs every case once, so single, sync and async share the load's moods
     for repeat in range(args.repeats):
         for label, run in cases.items():
             runs[label].append(run())
+        if floor:
+            speedups.append(core_speedup(n))
         print(f"repeat {repeat + 1} of {args.repeats} done (load {os.getloadavg()[0]:.2f})", flush=True)
     wall = {label: statistics.median(r[0] for r in rates) for label, rates in runs.items()}
     cpu = {label: statistics.median(r[1] for r in rates) for label, rates in runs.items()}
@@ -337,6 +374,15 @@ def main() -> None:
             print(f"{group}: an async vector step of {n} envs that do nothing takes {1e6 * n / asyn:.0f} us "
                   f"(the pipes' round trip and Gymnasium's bookkeeping), a sync one {1e6 * n / sync:.0f} us; "
                   f"a bare round trip to {n} echo processes {1e6 * n / pipes:.0f} us")
+            # the main process steps every env in turn: its CPU per vector step bounds the vector,
+            # whatever the envs do (their work is in the workers, on the other cores)
+            main_cpu = n / cpu[f"{group}: AsyncVectorEnv x {n}"]
+            print(f"{group}: Gymnasium's main process alone spends {1e6 * main_cpu:.0f} us of CPU a vector step "
+                  f"of {n} do-nothing envs, so no AsyncVectorEnv of {n} gives more than {n / main_cpu:,.0f} "
+                  "env-steps a second, whatever its envs")
+            print(f"{group}: {n} processes of plain Python arithmetic run {statistics.median(speedups):.2f} times as "
+                  f"fast as one doing their work in turn (median; {min(speedups):.2f} to {max(speedups):.2f} over "
+                  f"the {len(speedups)} repeats): the most any vector of {n} processes can give over one env")
             continue
         print(f"{group}: over one env's env-steps per wall second: sync x {n} {sync / single:.2f}, "
               f"async x {n} {asyn / single:.2f}" + ("" if options is None else f" ({options / single:.2f} with "
