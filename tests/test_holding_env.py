@@ -45,6 +45,15 @@ def test_the_holding_env_passes_gymnasiums_checker_and_pettingzoos_parallel_api_
     parallel_api_test(BusHoldingParallelEnv(small_corridor(), duration_s=1500), num_cycles=400)
 
 
+def test_a_run_too_short_for_any_decision_is_one_step_that_only_ends_it():
+    env = BusHoldingEnv(small_corridor(), duration_s=60)
+    obs, info = env.reset(seed=0)
+    assert "bus" not in info and not obs.any()  # no bus was ready at a control stop within the run
+    _, reward, terminated, truncated, _ = env.step(np.array([30.0], np.float32))
+    assert truncated and not terminated
+    assert reward == pytest.approx(-env.result().summary["totals"]["cost_J"])  # the rewards still add up to -J
+
+
 @pytest.mark.parametrize("vector", ["sync", "async"])
 def test_a_vector_of_holding_envs_runs_through_episode_ends(vector):
     # the last step's info has no "bus" (no decision is left): Gymnasium's vectors stack every info

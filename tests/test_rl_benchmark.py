@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from safestop.envs.benchmark import benchmark, reference_agents, run_task_agent
+from safestop.envs.benchmark import benchmark, reference_agents, required_agents, run_task_agent
 from safestop.envs.tasks import TASKS, get_task
 from safestop.errors import FieldError
 
@@ -62,7 +62,8 @@ def test_rl_benchmark_writes_scores_and_a_report_and_refuses_bad_flags(tmp_path,
     for argv, flag in ((["--tasks", "nosuch"], "--tasks"), (["--runs", "1"], "--runs"),
                        (["--runs", "11", "--tasks", "bellaire"], "--runs"),
                        (["--tasks", "bellaire", "--agents", "nosuch"], "--agents"),
-                       (["--tasks", "bellaire,corridor-35-holding", "--agents", "dp-5s,nosuch"], "--agents")):
+                       (["--tasks", "bellaire,corridor-35-holding", "--agents", "dp-5s,nosuch"], "--agents"),
+                       (["--tasks", "bellaire", "--workers", "0"], "--workers")):
         with pytest.raises(SystemExit) as exc:
             main(["rl", "benchmark", *argv, "--out", str(tmp_path / "bad")])
         assert exc.value.code == 2
@@ -74,10 +75,8 @@ def test_rl_benchmark_writes_scores_and_a_report_and_refuses_bad_flags(tmp_path,
 def _headline_margin(name, runs=3):
     """The best constant's and the best reference's (DP or holding rule) mean J on the first ``runs`` held-out seeds."""
     task = TASKS[name]
-    refs = reference_agents(task)
     bar_kind = "rule" if task.kind == "holding" else "dp"
-    chosen = [a for a, (kind, _) in refs.items() if kind in ("constant", bar_kind)]
-    (scores, flag), = benchmark([name], runs=runs, agents=chosen).values()
+    (scores, flag), = benchmark([name], runs=runs, agents=required_agents(task), workers=2).values()
     best_constant = min(s.ci[0] for s in scores if s.kind == "constant")
     best_bar = min(s.ci[0] for s in scores if s.kind == bar_kind)
     return best_constant, best_bar, flag, {s.agent: s.ci[0] for s in scores}
@@ -86,7 +85,9 @@ def _headline_margin(name, runs=3):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", [n for n, t in TASKS.items() if t.headline])
 def test_the_headline_flag_holds_for_every_headline_task_on_3_seeds(name):
-    """Every constant against every reference DP (dp-5s, dp-60s) or every holding rule, on the first 3 held-out seeds.
+    """Every constant against the bounded DPs (dp-5s, dp-60s) or every holding rule, on the first 3 held-out seeds.
+
+    The flag needs no more (a whole-trip DP that ran can only lower the best DP's J, widening the margin).
 
     Over the whole horizon only: in headway mode "always speed up" runs ahead of the timetable (a negative
     position term) and beats the DPs over the first 15 to 20 minutes; its cost comes later, when its bus
@@ -99,22 +100,23 @@ def test_the_headline_flag_holds_for_every_headline_task_on_3_seeds(name):
 
 
 def test_the_headline_rule_best_constant_at_least_5_percent_above_the_best_dp():
-    from safestop.envs.benchmark import Score, extra_agents, headline
+    from safestop.envs.benchmark import Score, headline
 
-    def scores(task, drop=(), extra=(), **means):
+    def scores(task, drop=(), **means):
         """Every reference agent of the task at J 1000, but those given, with a spread of one either side."""
-        agents = {**reference_agents(task), **{a: v for a, v in extra_agents(task).items() if a in extra}}
         return [Score(task.name, a, kind, (1, 2), (means.get(a.replace("-", "_"), 1000.0) - 1.0,
                                                    means.get(a.replace("-", "_"), 1000.0) + 1.0))
-                for a, (kind, _) in agents.items() if a not in drop]
+                for a, (kind, _) in reference_agents(task).items() if a not in drop]
 
     peak, holding, sanity = TASKS["bellaire-peak"], TASKS["corridor-35-holding"], TASKS["bellaire"]
     assert headline(scores(peak, constant_2=105.0, dp_5s=120.0, dp_60s=100.0), peak)
     assert not headline(scores(peak, constant_2=104.9, dp_5s=120.0, dp_60s=100.0), peak)  # the best DP counts
-    assert not headline(scores(peak, drop=("dp-60s",), constant_2=110.0, dp_5s=100.0), peak)  # a DP not run
-    # the whole-trip DP, run on request, counts as a DP: here it is the best, and the constant is not 5% above it
-    assert not headline(scores(peak, extra=("dp-trip",), constant_2=105.0, dp_60s=120.0, dp_trip=101.0), peak)
-    assert headline(scores(peak, extra=("dp-trip",), constant_2=105.0, dp_60s=120.0, dp_trip=100.0), peak)
+    assert not headline(scores(peak, drop=("dp-60s",), constant_2=110.0, dp_5s=100.0), peak)  # a bounded DP not run
+    # the whole-trip DP counts as a DP where it ran: here it is the best, and the constant is not 5% above it
+    assert not headline(scores(peak, constant_2=105.0, dp_60s=120.0, dp_trip=101.0), peak)
+    assert headline(scores(peak, constant_2=105.0, dp_60s=120.0, dp_trip=100.0), peak)
+    # and the flag does not need it (left out with --agents, the costliest agent)
+    assert headline(scores(peak, drop=("dp-trip",), constant_2=105.0, dp_60s=100.0), peak)
     assert not headline(scores(sanity, constant_2=200.0, dp_5s=100.0, dp_60s=100.0), sanity)  # never a headline
     # a negative J (buses ahead of the timetable in headway mode): 5% of the DP's magnitude
     assert headline(scores(peak, constant_2=-95.0, dp_5s=-100.0), peak)
@@ -152,12 +154,26 @@ def test_the_environments_and_the_benchmark_never_import_torch_or_stable_baselin
     assert done.stdout.strip() == ""
 
 
-def test_the_whole_trip_dp_runs_only_when_named_and_then_counts_as_a_dp():
-    from safestop.envs.benchmark import extra_agents
-
-    peak = TASKS["bellaire-peak"]
-    assert "dp-trip" not in reference_agents(peak) and extra_agents(peak)["dp-trip"][0] == "dp"
-    assert {"dp-5s", "dp-60s"} <= set(reference_agents(peak))
+def test_the_whole_trip_dp_is_a_reference_dp_the_flag_does_not_need():
+    peak, holding = TASKS["bellaire-peak"], TASKS["corridor-35-holding"]
+    refs = reference_agents(peak)
+    assert {label: kind for label, (kind, _) in refs.items() if kind == "dp"} == {
+        "dp-5s": "dp", "dp-60s": "dp", "dp-trip": "dp"}
+    assert set(required_agents(peak)) == {"constant-0", "constant-1", "constant-2", "dp-5s", "dp-60s"}
+    assert set(required_agents(holding)) == {"hold-0s", "hold-30s", "hold-60s", "hold-120s", "no-control",
+                                             "forward-headway", "two-way", "self-coordinating", "schedule-holding"}
     (scores, _), = benchmark(["bellaire"], runs=2, agents=["dp-trip", "constant-2"], duration_s=40).values()
     assert [(s.agent, s.kind) for s in scores] == [("constant-2", "constant"), ("dp-trip", "dp")]
     assert all(np.isfinite(s.j).all() for s in scores)
+
+
+def test_the_scores_are_the_same_on_any_number_of_workers():
+    """Every run resets its env on its seed, so how the runs are shared out does not change a score."""
+    chosen = ["random", "constant-2", "dp-5s", "dp-trip", "two-way", "hold-30s"]
+    one = benchmark(["bellaire", "corridor-35-holding"], runs=2, agents=chosen, duration_s=600, workers=1)
+    two = benchmark(["bellaire", "corridor-35-holding"], runs=2, agents=chosen, duration_s=600, workers=2)
+    assert one == two
+    assert [s.agent for s in one["bellaire"][0]] == ["random", "constant-2", "dp-5s", "dp-trip"]
+    assert [s.agent for s in one["corridor-35-holding"][0]] == ["random", "hold-30s", "two-way"]
+    with pytest.raises(FieldError, match="`workers` must be a whole number of processes, 1 or more, got 0"):
+        benchmark(["bellaire"], runs=2, workers=0)

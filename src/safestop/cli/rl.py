@@ -6,6 +6,7 @@ the extra installed and starts as fast as before.
 
 from __future__ import annotations
 
+import os
 import shlex
 from pathlib import Path
 from typing import Annotated
@@ -114,8 +115,9 @@ def benchmark_command(
     tasks: Annotated[str | None, typer.Option(help="tasks, comma-separated (default: every task)")] = None,
     runs: Annotated[int | None, typer.Option(help="held-out seeds per agent, 2 to the task's 10 "
                                              "(default: all)")] = None,
-    agents: Annotated[str | None, typer.Option(help="reference agents, comma-separated (default: all but dp-trip, "
-                                               "the whole-trip DP, which runs only when named)")] = None,
+    agents: Annotated[str | None, typer.Option(help="reference agents, comma-separated (default: all)")] = None,
+    workers: Annotated[int | None, typer.Option("--workers", min=1,
+                                                help="worker processes (default: one per core)")] = None,
     overwrite: Annotated[bool, typer.Option("--overwrite",
                                             help="replace an earlier output of this command in --out")] = False,
 ) -> None:
@@ -123,6 +125,7 @@ def benchmark_command(
     from rich.console import Console
 
     from safestop.errors import ConfigError
+    from safestop.experiments.compare.run import _ProgressBar
 
     try:
         from safestop.envs.benchmark import benchmark, write_scores
@@ -137,18 +140,19 @@ def benchmark_command(
     for flag, value in (("--tasks", tasks), ("--runs", runs), ("--agents", agents)):
         if value is not None:
             words += [flag, str(value)]
-    console = Console(stderr=True)
     # every flag is checked before anything runs; main() words a field's error with its flag
     for name in names or []:
         get_task(name)  # an unknown task is refused before anything runs
     if runs is not None and runs < 2:
         raise ConfigError(f"must be at least 2 (a 95% confidence interval needs two), got {runs}", field="runs")
 
-    def progress(task: str, agent: str, done: int, total: int) -> None:
-        console.print(f"{task}: {agent} ({done} of {total} runs)", highlight=False)
-
+    n_workers = workers if workers is not None else (os.cpu_count() or 1)
+    bar = _ProgressBar(f"rl benchmark on {n_workers} worker{'s' if n_workers > 1 else ''}")
     with atomic_dir(out, "rl benchmark", overwrite=overwrite) as tmp:
-        results = benchmark(names, runs=runs, agents=chosen, progress=progress)
+        try:
+            results = benchmark(names, runs=runs, agents=chosen, workers=n_workers, progress=bar)
+        finally:
+            bar.close()
         write_scores(results, tmp, command=" ".join(shlex.quote(w) for w in words))
     shown = Console()
     for name, (scores, is_headline) in results.items():

@@ -4,11 +4,11 @@ For a speed task the reference agents are: ``random`` (a uniform action every se
 generator seeded by the run's seed), every constant action (``constant-0`` slow down, ``constant-1``
 keep, ``constant-2`` speed up; refused actions projected, as an agent without a mask gets them),
 the timetable follower ``baseline``, and the reference DPs: the look-ahead DP at 5 s (``dp-5s``,
-the paper's controller, solved exactly) and at 60 s (``dp-60s``, the passenger process aggregated
-past ``controller.exact_limit_s``, docs/controller.md). Both are bounded: a decision solves at most
-60 s ahead, so a run costs seconds to minutes. The DP for the rest of the round trip (``dp-trip``)
-is not a default agent (its runs took 3 to 10 minutes each on ``bellaire-peak`` and did not finish
-on the longer tasks); naming it in ``agents`` runs it, and it then counts as a DP. Every agent
+the paper's controller, solved exactly), at 60 s (``dp-60s``, the passenger process aggregated
+past ``controller.exact_limit_s``, docs/controller.md) and for the rest of the round trip
+(``dp-trip``, the paper's upper-level horizon, aggregated likewise). The two bounded ones decide
+the headline flag; ``dp-trip`` counts as one more DP when it ran (it is the costliest agent, about
+a minute a run on ``bellaire``; ``agents`` can leave it out). Every agent
 drives the task's environment (one bus among timetable followers, or every bus), so every row is
 the same problem on the same passengers (common random numbers). For the holding task: ``random``
 and constant holds (``no-control`` among them: it is the hold of 0 s) and the holding rules.
@@ -34,9 +34,11 @@ import numpy as np
 from safestop.envs.agents import PolicyAgent
 from safestop.envs.tasks import Task, get_task, task_names
 from safestop.errors import FieldError
+from safestop.experiments.runner import ProgressHook, run_pool
 from safestop.stats import mean_ci
 
-__all__ = ["HEADLINE_MARGIN", "Score", "benchmark", "reference_agents", "run_task_agent", "write_scores"]
+__all__ = ["HEADLINE_MARGIN", "Score", "benchmark", "reference_agents", "required_agents", "run_task_agent",
+           "write_scores"]
 
 HEADLINE_MARGIN = 0.05  # the best constant agent at least 5% worse than the best DP
 SCORE_COLUMNS = ["task", "agent", "runs", "j_mean", "j_ci_low", "j_ci_high", "headline"]
@@ -78,7 +80,7 @@ class _Random:
 
 CONSTANT_HOLDS_S = (0.0, 30.0, 60.0, 120.0)
 HOLDING_RULES = ("forward-headway", "two-way", "self-coordinating", "schedule-holding")
-REFERENCE_DP_HORIZONS_S = (5, 60)  # the DPs every speed task runs by default; dp-trip only on request
+REFERENCE_DP_HORIZONS_S = (5, 60)  # the bounded DPs, which every headline flag needs; dp-trip is one more DP
 
 
 def _random_hold(rng: np.random.Generator) -> np.ndarray:
@@ -107,15 +109,15 @@ def reference_agents(task: Task) -> dict[str, tuple[str, AgentFactory]]:
     dp = "lookahead-headway" if task.operating_mode == "headway" else "lookahead"
     for horizon in REFERENCE_DP_HORIZONS_S:
         agents[f"dp-{horizon}s"] = ("dp", partial(_policy, dp, {"horizon_s": horizon}))
+    agents["dp-trip"] = ("dp", partial(_policy, dp, {"horizon_s": "trip"}))
     return agents
 
 
-def extra_agents(task: Task) -> dict[str, tuple[str, AgentFactory]]:
-    """Agents run only when ``agents`` names them: the DP for the whole trip (minutes a run, more on long routes)."""
-    if task.kind == "holding":
-        return {}
-    dp = "lookahead-headway" if task.operating_mode == "headway" else "lookahead"
-    return {"dp-trip": ("dp", partial(_policy, dp, {"horizon_s": "trip"}))}
+def required_agents(task: Task) -> list[str]:
+    """The agents the headline flag needs: every constant, and the bounded DPs (or every holding rule)."""
+    bar = _reference_kind(task)
+    return [label for label, (kind, _) in reference_agents(task).items()
+            if kind == "constant" or (kind == bar and label != "dp-trip")]
 
 
 def _constant(action: Any, seed: int) -> _Constant:
@@ -205,10 +207,40 @@ def paired_gap(scores: Sequence[Score], task: Task) -> tuple[tuple[str, str], tu
 
 
 def decidable(scores: Sequence[Score], task: Task) -> bool:
-    """Whether ``scores`` hold every constant and every reference DP (or rule) of the task: the flag needs both."""
+    """Whether ``scores`` hold every agent the flag needs (:func:`required_agents`)."""
     ran = {s.agent for s in scores}
-    refs = reference_agents(task)
-    return all(label in ran for label, (kind, _) in refs.items() if kind in ("constant", _reference_kind(task)))
+    return all(label in ran for label in required_agents(task))
+
+
+@dataclass(frozen=True)
+class _Run:
+    """One run of the benchmark: an agent of a task on a held-out seed (what a worker is handed)."""
+
+    task: str
+    agent: str
+    seed: int
+    duration_s: int | None
+
+
+_ENVS: dict[tuple[str, int | None], Any] = {}  # per process: a task's env, made once and reset for every run
+
+
+def _run_one(run: _Run) -> float:
+    """The J of one run, on this process's env of the task (every run resets it on its seed)."""
+    key = (run.task, run.duration_s)
+    task = get_task(run.task)
+    if key not in _ENVS:
+        _ENVS[key] = make_task_env(task, run.duration_s)
+    _, factory = reference_agents(task)[run.agent]
+    return run_task_agent(_ENVS[key], factory(run.seed), run.seed)
+
+
+def _close_envs() -> None:
+    while _ENVS:
+        _ENVS.popitem()[1].close()
+
+
+_COST_RANK = {"dp-trip": 0, "dp-60s": 1, "dp-5s": 2}  # the slowest runs are handed out first
 
 
 def benchmark(
@@ -217,13 +249,16 @@ def benchmark(
     runs: int | None = None,
     agents: Sequence[str] | None = None,
     duration_s: int | None = None,
-    progress: Callable[[str, str, int, int], None] | None = None,
+    workers: int = 1,
+    progress: ProgressHook | None = None,
 ) -> dict[str, tuple[list[Score], bool]]:
     """Score the reference agents on ``tasks`` (default all) over the first ``runs`` held-out seeds.
 
-    Returns, per task, the scores and the headline flag. ``agents`` keeps only those labels (and
-    adds those of :func:`extra_agents` it names); ``duration_s`` shortens every run (a check of the
-    machinery, not a score).
+    Returns, per task, the scores and the headline flag. ``agents`` keeps only those labels;
+    ``duration_s`` shortens every run (a check of the machinery, not a score). ``workers`` processes
+    share the runs (:func:`~safestop.experiments.runner.run_pool`; the slowest first); every run
+    resets its env on its seed, so the scores are the same for any number of workers. ``progress``
+    is called with (runs done, runs in all).
     """
     names = list(tasks) if tasks else task_names()
     chosen = [get_task(n) for n in names]
@@ -233,31 +268,30 @@ def benchmark(
         if runs is not None and runs > len(task.eval_seeds):
             raise FieldError("runs", f"must be at most {len(task.eval_seeds)}, the held-out seeds of task "
                                      f"{task.name!r}, got {runs}")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise FieldError("workers", f"must be a whole number of processes, 1 or more, got {workers!r}")
     if agents is not None:
-        known = {label: None for task in chosen for label in {**reference_agents(task), **extra_agents(task)}}
+        known = {label: None for task in chosen for label in reference_agents(task)}
         unknown = [a for a in agents if a not in known]
         if unknown:
             raise FieldError("agents", f": unknown agent(s) {', '.join(unknown)} for task(s) "
                                        f"{', '.join(t.name for t in chosen)}; known: {', '.join(known)}")
-    out: dict[str, tuple[list[Score], bool]] = {}
+    plan: list[tuple[Task, str, str, list[int]]] = []  # task, agent, kind, seeds: the tables' rows, in order
     for task in chosen:
         seeds = list(task.eval_seeds)[: runs if runs is not None else None]
-        refs = reference_agents(task)
-        if agents is not None:
-            refs = {k: v for k, v in {**refs, **extra_agents(task)}.items() if k in agents}
-        env = make_task_env(task, duration_s)
-        scores: list[Score] = []
-        total = len(refs) * len(seeds)
-        for label, (kind, factory) in refs.items():
-            js = []
-            for seed in seeds:
-                js.append(run_task_agent(env, factory(seed), seed))
-                if progress is not None:
-                    progress(task.name, label, len(scores) * len(seeds) + len(js), total)
-            scores.append(Score(task.name, label, kind, tuple(seeds), tuple(js)))
-        env.close()
-        out[task.name] = (scores, headline(scores, task))
-    return out
+        for label, (kind, _) in reference_agents(task).items():
+            if agents is None or label in agents:
+                plan.append((task, label, kind, seeds))
+    jobs = [_Run(task.name, label, seed, duration_s) for task, label, _, seeds in plan for seed in seeds]
+    order = sorted(range(len(jobs)), key=lambda i: (_COST_RANK.get(jobs[i].agent, len(_COST_RANK)), i))
+    try:
+        js = iter(run_pool(_run_one, jobs, workers=workers, progress=progress, order=order))
+    finally:
+        _close_envs()
+    rows: dict[str, list[Score]] = {task.name: [] for task in chosen}
+    for task, label, kind, seeds in plan:
+        rows[task.name].append(Score(task.name, label, kind, tuple(seeds), tuple(next(js) for _ in seeds)))
+    return {task.name: (rows[task.name], headline(rows[task.name], task)) for task in chosen}
 
 
 def write_scores(results: dict[str, tuple[list[Score], bool]], folder: Path, command: str = "") -> None:
@@ -292,9 +326,9 @@ def _report_md(results: dict[str, tuple[list[Score], bool]], command: str) -> st
               f"it); means over the held-out seeds with 95% Student-t intervals. A task is a headline task when "
               f"the best constant agent is at least {HEADLINE_MARGIN:.0%} worse than the best DP (by "
               f"{HEADLINE_MARGIN:.0%} of the DP's |J|; on the holding task: than the best holding rule). The "
-              f"reference DPs are bounded: "
-              f"{', '.join(f'dp-{h}s' for h in REFERENCE_DP_HORIZONS_S)} (the look-ahead DP at those horizons; "
-              f"dp-trip, the whole round trip, runs only on request).", ""]
+              f"reference DPs are the look-ahead DP at "
+              f"{' and '.join(f'{h} s (dp-{h}s)' for h in REFERENCE_DP_HORIZONS_S)}, which the flag needs, and "
+              f"for the rest of the round trip (dp-trip), which counts as one more DP where it ran.", ""]
     for name, (scores, flag) in results.items():
         task = TASKS[name]
         best = min(s.ci[0] for s in scores)

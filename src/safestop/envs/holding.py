@@ -248,10 +248,12 @@ class BusHoldingEnv(gym.Env[np.ndarray, np.ndarray]):
         if run is None or self._done:
             raise ResetNeeded("call reset() before step()" if run is None else "the episode is over: call reset()")
         hold = _check_hold(action, self.cap)
-        run.hold(run.pending.pop(0), hold)
-        if not run.pending:
-            run.advance()
-            run.run_to_decisions()
+        if run.pending:
+            run.hold(run.pending.pop(0), hold)
+            if not run.pending:
+                run.advance()
+                run.run_to_decisions()
+        # else the run has no decision at all (reset() ran to its end): this step only ends the episode
         if self.reward_kind == "cost":
             reward = -run.cost_since
         else:
