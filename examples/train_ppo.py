@@ -18,8 +18,9 @@ on its own block of the task's training seeds. Then it scores the agent on the f
 held-out seeds of the task, as ``safestop rl benchmark`` scores its reference agents, twice: the
 policy's most likely action (``ppo``) and its actions sampled, the draws seeded by the run's seed
 (``ppo-sampled``); and prints one table with random, every constant action, the baseline and the
-reference DPs. ``--scores`` takes the reference rows from an earlier ``safestop rl benchmark``
-output's ``scores.csv`` (the DPs are slow to run again).
+reference DPs (at 5 s, 60 s and for the whole trip, run on every core). ``--scores`` takes the
+reference rows from an earlier ``safestop rl benchmark`` output's ``scores.csv`` (the DPs are slow
+to run again).
 
 The saved agent is scored again with ``--evaluate-only``. On a schedule-mode task (``--task
 bellaire-peak``) it also runs from the command line through :data:`agent` below::
@@ -189,7 +190,7 @@ def reference_rows(task: Task, runs: int, scores: Path | None) -> list[tuple[str
         if not rows or int(rows[0]["runs"]) != runs:
             raise SystemExit(f"--scores: {scores} has no rows of task {task.name} on {runs} runs")
         return [(r["agent"], float(r["j_mean"]), float(r["j_ci_low"]), float(r["j_ci_high"])) for r in rows]
-    (found, _), = benchmark([task.name], runs=runs).values()
+    (found, _), = benchmark([task.name], runs=runs, workers=os.cpu_count() or 1).values()
     return [(s.agent, *s.ci) for s in found]
 
 
