@@ -146,7 +146,7 @@ def benchmark_command(
     if runs is not None and runs < 2:
         raise ConfigError(f"must be at least 2 (a 95% confidence interval needs two), got {runs}", field="runs")
 
-    n_workers = workers if workers is not None else (os.cpu_count() or 1)
+    n_workers = min(workers, os.cpu_count() or 1) if workers is not None else (os.cpu_count() or 1)
     bar = _ProgressBar(f"rl benchmark on {n_workers} worker{'s' if n_workers > 1 else ''}")
     with atomic_dir(out, "rl benchmark", overwrite=overwrite) as tmp:
         try:

@@ -23,6 +23,7 @@ headline.
 from __future__ import annotations
 
 import csv
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
@@ -256,9 +257,9 @@ def benchmark(
 
     Returns, per task, the scores and the headline flag. ``agents`` keeps only those labels;
     ``duration_s`` shortens every run (a check of the machinery, not a score). ``workers`` processes
-    share the runs (:func:`~safestop.experiments.runner.run_pool`; the slowest first); every run
-    resets its env on its seed, so the scores are the same for any number of workers. ``progress``
-    is called with (runs done, runs in all).
+    (at most one per core) share the runs (:func:`~safestop.experiments.runner.run_pool`; the slowest
+    first); every run resets its env on its seed, so the scores are the same for any number of
+    workers. ``progress`` is called with (runs done, runs in all).
     """
     names = list(tasks) if tasks else task_names()
     chosen = [get_task(n) for n in names]
@@ -284,6 +285,8 @@ def benchmark(
                 plan.append((task, label, kind, seeds))
     jobs = [_Run(task.name, label, seed, duration_s) for task, label, _, seeds in plan for seed in seeds]
     order = sorted(range(len(jobs)), key=lambda i: (_COST_RANK.get(jobs[i].agent, len(_COST_RANK)), i))
+    # never more processes than cores: each holds its envs, and past the cores they only add memory
+    workers = min(workers, os.cpu_count() or 1)
     try:
         js = iter(run_pool(_run_one, jobs, workers=workers, progress=progress, order=order))
     finally:
