@@ -602,6 +602,7 @@ def test_a_feed_arriving_behind_its_own_pace_sheds_and_a_steadily_late_one_does_
 
     steady = [post(t, 30.2) for t in range(100, 110)]  # an AVL feed always 30 s old: its own pace
     assert not service.behind and all(len(r.advice) == 1 for r in steady) and service.backlog_s < 0.01
+    assert service.health()["behind_last_s"] is None  # never behind yet
     got = post(110, 35.5)  # 5.3 s more than its pace: requests are queueing
     assert service.behind and service.backlog_s == pytest.approx(5.3)
     assert got.accepted == 1 and got.rejected == {"shed": 1} and got.advice == []
@@ -613,6 +614,8 @@ def test_a_feed_arriving_behind_its_own_pace_sheds_and_a_steadily_late_one_does_
     clock["now"] += 10.0  # nothing pushed since: the backlog is forgotten at the next tick
     service.start_tick()
     assert not service.behind and service.backlog_s == 0.0
+    # behind flickers as shedding catches the service up; the health says how long ago it last was
+    assert service.health()["behind"] is False and service.health()["behind_last_s"] == pytest.approx(10.0)
 
 
 def test_the_listening_socket_answers_without_nagles_delay() -> None:

@@ -56,7 +56,7 @@ def test_behind_the_service_sheds_reports_with_a_counted_reason_answers_health_a
         return encode_feed([VehicleReport(f"v{bus}", trip, None, epoch + t_s, lat, lon, None, 5.0)], epoch + t_s)
 
     answers: list[tuple[int, int, float, dict[str, Any]]] = []
-    health: list[tuple[float, bool]] = []
+    health: list[tuple[float, bool, float | None]] = []
     done = threading.Event()
     with running_server(create_app(service)) as url, httpx.Client(base_url=url, timeout=20.0) as probe:
 
@@ -69,8 +69,8 @@ def test_behind_the_service_sheds_reports_with_a_counted_reason_answers_health_a
         def watch() -> None:
             while not done.is_set():
                 started = time.monotonic()
-                got = probe.get("/healthz")
-                health.append((time.monotonic() - started, bool(got.json()["behind"])))
+                got = probe.get("/healthz").json()
+                health.append((time.monotonic() - started, bool(got["behind"]), got["behind_last_s"]))
                 done.wait(0.25)
 
         # the machine's own slowness, measured before the load: a /healthz round trip of the idle
@@ -104,7 +104,11 @@ def test_behind_the_service_sheds_reports_with_a_counted_reason_answers_health_a
     assert shed >= 3 and advised + shed == sent  # a report gets its advice or is shed, counted
     assert end["rejected"]["shed"] >= shed and "out_of_order" not in end["rejected"]
     assert _decisions(service) <= advised + BUSES  # no decision for a shed report: less work, not more
-    assert any(behind for _, behind in health)  # /healthz said so meanwhile
+    # /healthz said so meanwhile. Shedding catches the service up within a second or so, so `behind`
+    # itself flickers (a probe between two bodies often finds it caught up again): `behind_last_s`,
+    # the seconds since it was last behind, stays
+    assert any(behind or last is not None for _, behind, last in health), health
+    assert end["behind_last_s"] is not None and end["behind_last_s"] >= 0
     # never a spiral: without shedding the last answers would wait the whole backlog, 1.4 s more
     # each second sent (7 s by the end); shed, no answer waits much over the shed age (plus the
     # feed's whole-second timestamps and a body's decisions)

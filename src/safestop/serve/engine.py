@@ -167,6 +167,7 @@ class AdvisoryService:
         # load shedding (live): see start_tick
         self.shed_lag_s, self.shed_report_age_s, self.max_refresh_per_tick = 0.5, 3.0, 200
         self.behind = False
+        self.behind_at_s: float | None = None  # when the service was last found behind (its clock)
         self._tick_late = False
         self.bodies_waiting = 0  # feed bodies queued for their turn (the app counts them): reports not yet heard
         # how far behind its own pace a route's pushed feed arrives: a message's lag (service time
@@ -334,6 +335,8 @@ class AdvisoryService:
         self._lag_noted_s = now
         self.backlog_s = max(self._backlogs.values())
         self.behind = self._tick_late or self.backlog_s > self.shed_report_age_s
+        if self.behind:
+            self.behind_at_s = now
 
     def _locate(self, rep: VehicleReport, header_ts: float | None, now: float
                 ) -> tuple[float, int, int, int, str | None, int]:
@@ -591,6 +594,8 @@ class AdvisoryService:
             self._backlogs.clear()  # no pushed message for a while: no backlog to speak of
             self.backlog_s = 0.0
         self.behind = self._tick_late or (not self.feed_clock and self.backlog_s > self.shed_report_age_s)
+        if self.behind:
+            self.behind_at_s = self.now()
         self._refresh_budget = self.max_refresh_per_tick if not self.feed_clock else None
         t_now = self.scenario_second(self.now())
         if self.last_tick_s is not None and t_now <= self.last_tick_s:
@@ -691,4 +696,5 @@ class AdvisoryService:
         status = "ok" if age is not None and age <= self.stale_s else ("no reports yet" if age is None else "stale")
         return {"status": status, "feed_age_s": age, "buses_tracked": len(self.vehicles), "accepted": self.accepted,
                 "rejected": dict(self.rejected), "feed_fetch_errors": dict(self.fetch_errors),
-                "unknown": self.unknown_ids(), "behind": self.behind, "backlog_s": round(self.backlog_s, 3)}
+                "unknown": self.unknown_ids(), "behind": self.behind, "backlog_s": round(self.backlog_s, 3),
+                "behind_last_s": None if self.behind_at_s is None else round(max(0.0, now - self.behind_at_s), 3)}

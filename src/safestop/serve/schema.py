@@ -144,6 +144,9 @@ class Health(BaseModel):
                                      "its own pace: refreshes and late reports' decisions are shed")
     backlog_s: float = Field(description="how much later than its own pace (the least lag of its last minute) the "
                                          "most delayed route's pushed feed arrives")
+    behind_last_s: float | None = Field(description="seconds since the service was last behind (None: never). "
+                                                    "Shedding makes it catch up within seconds, so `behind` "
+                                                    "flickers under overload; this stays")
 
 
 class RouteSummary(BaseModel):
