@@ -146,11 +146,11 @@ def benchmark_command(
     if runs is not None and runs < 2:
         raise ConfigError(f"must be at least 2 (a 95% confidence interval needs two), got {runs}", field="runs")
 
-    n_workers = min(workers, os.cpu_count() or 1) if workers is not None else (os.cpu_count() or 1)
-    bar = _ProgressBar(f"rl benchmark on {n_workers} worker{'s' if n_workers > 1 else ''}")
+    bar = _ProgressBar("rl benchmark")
     with atomic_dir(out, "rl benchmark", overwrite=overwrite) as tmp:
-        try:
-            results = benchmark(names, runs=runs, agents=chosen, workers=n_workers, progress=bar)
+        try:  # benchmark() never starts more workers than cores
+            results = benchmark(names, runs=runs, agents=chosen, workers=workers or os.cpu_count() or 1,
+                                progress=bar)
         finally:
             bar.close()
         write_scores(results, tmp, command=" ".join(shlex.quote(w) for w in words))

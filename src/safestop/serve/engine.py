@@ -334,7 +334,11 @@ class AdvisoryService:
         self._backlogs[route] = max(0.0, lag - lags[0][1])
         self._lag_noted_s = now
         self.backlog_s = max(self._backlogs.values())
-        self.behind = self._tick_late or self.backlog_s > self.shed_report_age_s
+        self._update_behind(now)
+
+    def _update_behind(self, now: float) -> None:
+        """Whether the service is behind (see :meth:`start_tick`), and the service second it last was."""
+        self.behind = self._tick_late or (not self.feed_clock and self.backlog_s > self.shed_report_age_s)
         if self.behind:
             self.behind_at_s = now
 
@@ -593,9 +597,7 @@ class AdvisoryService:
         if self.now() - self._lag_noted_s > 2 * self.shed_report_age_s:
             self._backlogs.clear()  # no pushed message for a while: no backlog to speak of
             self.backlog_s = 0.0
-        self.behind = self._tick_late or (not self.feed_clock and self.backlog_s > self.shed_report_age_s)
-        if self.behind:
-            self.behind_at_s = self.now()
+        self._update_behind(self.now())
         self._refresh_budget = self.max_refresh_per_tick if not self.feed_clock else None
         t_now = self.scenario_second(self.now())
         if self.last_tick_s is not None and t_now <= self.last_tick_s:
